@@ -2,8 +2,16 @@
 
 Usage::
 
-    python -m solutions.make_stubs           # rewrite every stub
+    python -m solutions.make_stubs           # rewrite the out-of-date stubs
     python -m solutions.make_stubs --check   # exit 1 if any stub is out of date
+    python -m solutions.make_stubs --force   # also overwrite edited files, keeping a backup
+
+Student work is never overwritten silently. ``solutions/stubs.sha256`` (``sha256sum``
+format, committed) records the stubs last generated. A file in ``course/`` that equals
+its new stub is left alone; one that equals the stub last generated is rewritten; one
+that differs from both (a student's work or a hand edit) makes the command refuse,
+name it and write nothing, unless ``--force``, which copies it to ``<file>.bak`` (or
+``.bak.1``, ...) first. ``--check`` also fails when the manifest does not match the stubs.
 
 Signatures, docstrings, hints and provided helpers are written once, in ``solutions/``.
 Code between ``# BEGIN SOLUTION`` and ``# END SOLUTION`` is the solution: inside a
@@ -16,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import hashlib
 import sys
 from pathlib import Path
 
@@ -24,6 +33,7 @@ from course.impl import EXERCISE_PACKAGES
 ROOT = Path(__file__).resolve().parent.parent
 SOLUTIONS = ROOT / "solutions"
 COURSE = ROOT / "course"
+MANIFEST_NAME = "stubs.sha256"  # in SOLUTIONS
 BEGIN, END = "# BEGIN SOLUTION", "# END SOLUTION"
 
 
@@ -115,23 +125,114 @@ def out_of_date() -> list[str]:
     return stale
 
 
+def manifest_path() -> Path:
+    """The manifest of the stubs last generated (found through ``SOLUTIONS`` when called)."""
+    return SOLUTIONS / MANIFEST_NAME
+
+
+def digest(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _name(path: Path) -> str:
+    return path.relative_to(ROOT).as_posix()
+
+
+def manifest_text(stubs: dict[Path, str]) -> str:
+    """The manifest of ``stubs``: ``<sha256>  <path below ROOT>`` lines, as ``sha256sum``."""
+    return "".join(f"{digest(text)}  {_name(path)}\n" for path, text in sorted(stubs.items()))
+
+
+def read_manifest() -> dict[str, str]:
+    """Path below ROOT -> sha256 of the stub last generated there (empty if no manifest)."""
+    path = manifest_path()
+    if not path.exists():
+        return {}
+    entries = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            hash_, _, name = line.partition("  ")
+            entries[name.strip()] = hash_.strip()
+    return entries
+
+
+def manifest_out_of_date(stubs: dict[Path, str] | None = None) -> list[str]:
+    """Problems with the manifest: missing, or not the hashes of the current stubs."""
+    stubs = expected_stubs() if stubs is None else stubs
+    path = manifest_path()
+    if not path.exists():
+        return [f"{_name(path)} (missing)"]
+    if path.read_text() != manifest_text(stubs):
+        return [f"{_name(path)} (does not match the stubs)"]
+    return []
+
+
+def _backup(path: Path) -> Path:
+    backup = path.with_name(path.name + ".bak")
+    number = 0
+    while backup.exists():
+        number += 1
+        backup = path.with_name(f"{path.name}.bak.{number}")
+    return backup
+
+
+def write_stubs(force: bool = False) -> int:
+    """Write the stubs that are missing or stale; refuse to overwrite edits unless ``force``."""
+    stubs = expected_stubs()
+    generated = read_manifest()
+    to_write: list[Path] = []
+    edited: list[Path] = []
+    for path, text in stubs.items():
+        if not path.exists():
+            to_write.append(path)
+            continue
+        current = path.read_text()
+        if current == text:
+            continue
+        if digest(current) == generated.get(_name(path)):
+            to_write.append(path)
+        else:
+            edited.append(path)
+    if edited and not force:
+        for path in edited:
+            print(f"edited: {_name(path)} differs from the stub last generated")
+        print(
+            "refusing to overwrite edited files, nothing was written; "
+            "`python -m solutions.make_stubs --force` overwrites them, keeping a backup"
+        )
+        return 1
+    for path in edited:
+        backup = _backup(path)
+        backup.write_bytes(path.read_bytes())
+        path.write_text(stubs[path])
+        print(f"wrote {_name(path)} (the edited file is kept in {_name(backup)})")
+    for path in to_write:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(stubs[path])
+        print(f"wrote {_name(path)}")
+    if manifest_out_of_date(stubs):
+        manifest_path().write_text(manifest_text(stubs))
+        print(f"wrote {_name(manifest_path())}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--check", action="store_true", help="only report out-of-date stubs")
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite files that differ from the stub last generated, keeping a .bak copy",
+    )
     args = parser.parse_args(argv)
     if args.check:
-        stale = out_of_date()
+        stale = out_of_date() + manifest_out_of_date()
         for name in stale:
             print(f"out of date: {name}")
         if stale:
             print("run `python -m solutions.make_stubs` to regenerate the stubs")
         return 1 if stale else 0
-    for path, text in expected_stubs().items():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if not path.exists() or path.read_text() != text:
-            path.write_text(text)
-            print(f"wrote {path.relative_to(ROOT)}")
-    return 0
+    return write_stubs(force=args.force)
 
 
 if __name__ == "__main__":

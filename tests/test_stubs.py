@@ -96,6 +96,9 @@ def test_check_mode_reports_a_stale_stub(tmp_path, monkeypatch):
     )
     (tmp_path / "course" / "sfm" / "a.py").write_text("old\n")
     (tmp_path / "course" / "sfm" / "orphan.py").write_text("x = 1\n")
+    # "old" is the stub last generated, so it is not a student's edit.
+    old_hash = make_stubs.digest("old\n")
+    (tmp_path / "solutions" / "stubs.sha256").write_text(f"{old_hash}  course/sfm/a.py\n")
     monkeypatch.setattr(make_stubs, "ROOT", tmp_path)
     monkeypatch.setattr(make_stubs, "SOLUTIONS", tmp_path / "solutions")
     monkeypatch.setattr(make_stubs, "COURSE", tmp_path / "course")
@@ -107,3 +110,87 @@ def test_check_mode_reports_a_stale_stub(tmp_path, monkeypatch):
     assert make_stubs.main([]) == 0
     assert make_stubs.out_of_date() == ["course/sfm/orphan.py (no file in solutions/)"]
     assert "raise NotImplementedError" in (tmp_path / "course" / "sfm" / "a.py").read_text()
+
+
+def _solution(body: str) -> str:
+    return f'"""A."""\n\n\ndef f():\n    # BEGIN SOLUTION\n    {body}\n    # END SOLUTION\n'
+
+
+@pytest.fixture
+def stub_tree(tmp_path, monkeypatch, capsys):
+    """A temporary solutions/ and course/ whose stubs a.py and b.py have been generated."""
+    (tmp_path / "solutions" / "sfm").mkdir(parents=True)
+    for name in ("a", "b"):
+        (tmp_path / "solutions" / "sfm" / f"{name}.py").write_text(_solution("return 1"))
+    monkeypatch.setattr(make_stubs, "ROOT", tmp_path)
+    monkeypatch.setattr(make_stubs, "SOLUTIONS", tmp_path / "solutions")
+    monkeypatch.setattr(make_stubs, "COURSE", tmp_path / "course")
+    assert make_stubs.main([]) == 0  # the missing course files are written
+    out = capsys.readouterr().out
+    assert "wrote course/sfm/a.py" in out and "wrote solutions/stubs.sha256" in out
+    assert make_stubs.main(["--check"]) == 0
+    return tmp_path
+
+
+def test_a_student_edit_is_refused_and_nothing_is_written(stub_tree, capsys):
+    course = stub_tree / "course" / "sfm"
+    (course / "a.py").write_text("def f():\n    return 42  # my work\n")
+    for name in ("a", "b"):  # the instructor changes both solutions
+        (stub_tree / "solutions" / "sfm" / f"{name}.py").write_text(_solution("return 2"))
+    stub_b = (course / "b.py").read_text()
+    manifest = (stub_tree / "solutions" / "stubs.sha256").read_text()
+    capsys.readouterr()
+    assert make_stubs.main([]) == 1
+    out = capsys.readouterr().out
+    assert "course/sfm/a.py" in out and "--force" in out and "course/sfm/b.py" not in out
+    assert (course / "a.py").read_text() == "def f():\n    return 42  # my work\n"
+    assert (course / "b.py").read_text() == stub_b  # checked all files first: none written
+    assert (stub_tree / "solutions" / "stubs.sha256").read_text() == manifest
+    assert not list(course.glob("*.bak*"))
+
+
+def test_force_overwrites_an_edit_and_keeps_a_backup(stub_tree, capsys):
+    course = stub_tree / "course" / "sfm"
+    for attempt, text in enumerate(["first try\n", "second try\n"]):
+        (course / "a.py").write_text(text)
+        capsys.readouterr()
+        assert make_stubs.main(["--force"]) == 0
+        backup = course / ("a.py.bak" if attempt == 0 else "a.py.bak.1")
+        assert backup.read_text() == text  # an earlier backup is never overwritten
+        assert f"kept in course/sfm/{backup.name}" in capsys.readouterr().out
+        assert "raise NotImplementedError" in (course / "a.py").read_text()
+    assert (course / "a.py.bak").read_text() == "first try\n"
+    assert make_stubs.main(["--check"]) == 0
+
+
+def test_a_solution_change_updates_an_unedited_stub(stub_tree, capsys):
+    solution = stub_tree / "solutions" / "sfm" / "a.py"
+    solution.write_text(solution.read_text().replace('"""A."""', '"""A, revised."""'))
+    assert make_stubs.main(["--check"]) == 1
+    capsys.readouterr()
+    assert make_stubs.main([]) == 0
+    out = capsys.readouterr().out
+    assert "wrote course/sfm/a.py" in out and "wrote solutions/stubs.sha256" in out
+    assert "course/sfm/b.py" not in out
+    assert (stub_tree / "course" / "sfm" / "a.py").read_text().startswith('"""A, revised."""')
+    assert make_stubs.main(["--check"]) == 0
+    assert make_stubs.main([]) == 0 and "wrote" not in capsys.readouterr().out
+
+
+def test_check_fails_when_the_manifest_does_not_match(stub_tree, capsys):
+    manifest = stub_tree / "solutions" / "stubs.sha256"
+    manifest.write_text(manifest.read_text().replace("course/sfm/b.py\n", "course/sfm/c.py\n"))
+    capsys.readouterr()
+    assert make_stubs.main(["--check"]) == 1
+    assert "solutions/stubs.sha256" in capsys.readouterr().out
+    manifest.unlink()
+    assert make_stubs.main(["--check"]) == 1
+
+
+def test_the_manifest_matches_the_committed_stubs():
+    assert not make_stubs.manifest_out_of_date(), "run `python -m solutions.make_stubs`"
+    stubs = make_stubs.expected_stubs()
+    entries = make_stubs.read_manifest()
+    assert set(entries) == {path.relative_to(ROOT).as_posix() for path in stubs}
+    for path in stubs:
+        assert entries[path.relative_to(ROOT).as_posix()] == make_stubs.digest(path.read_text())
