@@ -11,6 +11,7 @@ pytest.
 from __future__ import annotations
 
 import functools
+import importlib
 import inspect
 import json
 import re
@@ -47,25 +48,20 @@ def _same(before, after) -> bool:
     return bool((before.eq(after) | (before.isnan() & after.isnan())).all())
 
 
-def _guard_inputs(function, display: str):
-    """Wrap ``function`` so that changing an array argument in place fails the test."""
+# --- Watching the student's functions while they run --------------------------------
+#
+# Every function of a student's exercise file is wrapped (in its module's namespace, so
+# calls between the student's own functions go through the wrapper too). The wrapper
+#  * fails at once when the function timed out in an earlier test (one hang costs one
+#    time-out, not one per test);
+#  * names the function that changed a test's input array in place, even when a caller
+#    passed the array on to it;
+#  * labels an exception with the function and module it left, so that a failure inside
+#    an earlier module's function is reported against that module.
 
-    @functools.wraps(function)
-    def guarded(*args, **kwargs):
-        named = list(zip(_argument_names(function, len(args)), args, strict=True)) + list(
-            kwargs.items()
-        )
-        snapshots = [(name, value, _copy(value)) for name, value in named]
-        result = function(*args, **kwargs)
-        for name, value, before in snapshots:
-            if before is not None and not _same(before, value):
-                raise GradingFailure(
-                    f"{display} modified its argument {name} in place; "
-                    "work on a copy (e.g. x = x.copy() or x - c instead of x -= c)"
-                )
-        return result
-
-    return guarded
+_TRACKED: dict = {}  # code object of a student function -> (name, path)
+_HUNG: dict[tuple[str, str], float] = {}  # (path, name) -> the time-out it ran past
+_PROTECTED: list[tuple[np.ndarray, np.ndarray]] = []  # a test's input arrays, and copies
 
 
 def _argument_names(function, count: int) -> list[str]:
@@ -76,22 +72,171 @@ def _argument_names(function, count: int) -> list[str]:
     return (names + [f"argument {i + 1}" for i in range(count)])[:count]
 
 
+def _changed_in_place(function, display: str, args, kwargs, before: list):
+    for name, array, snapshot in before:
+        if not _same(snapshot, array):
+            raise GradingFailure(
+                f"{display} modified its argument {name} in place; "
+                "work on a copy (e.g. x = x.copy() or x - c instead of x -= c)"
+            )
+
+
+def _track(function, name: str, path: str, module: int | None):
+    """``function`` wrapped as described above; ``module`` is its syllabus number."""
+    _TRACKED[function.__code__] = (name, path)
+    display = f"{name} ({path})"
+    try:
+        parameters = list(inspect.signature(function).parameters)
+    except (TypeError, ValueError):
+        parameters = []
+
+    @functools.wraps(function)
+    def tracked(*args, **kwargs):
+        if (path, name) in _HUNG:
+            raise GradingFailure(
+                f"{name} did not return within {_HUNG[path, name]:g} s in an earlier test"
+            )
+        watched = []
+        if _PROTECTED:
+            names = parameters + [f"argument {i + 1}" for i in range(len(args))]
+            named = list(zip(names, args, strict=False))
+            for arg_name, value in named + list(kwargs.items()):
+                if isinstance(value, np.ndarray):
+                    for array, snapshot in _PROTECTED:
+                        if value is array or np.may_share_memory(value, array):
+                            watched.append((arg_name, array, snapshot))
+        try:
+            result = function(*args, **kwargs)
+        except Exception as error:
+            if not hasattr(error, "course_origin"):
+                try:
+                    error.course_origin = (name, path, module)
+                except AttributeError:  # an exception type without a __dict__
+                    pass
+            raise
+        _changed_in_place(function, display, args, kwargs, watched)
+        return result
+
+    tracked.course_tracked = True
+    return tracked
+
+
+def track_module(module) -> None:
+    """Wrap, in place, every function that the student's ``module`` defines."""
+    if getattr(module, "__course_tracked__", False):
+        return
+    path = impl._relative(module.__file__)
+    name = module.__name__.split(".", 1)[1]
+    number = impl.module_number(name)
+    for attribute, value in list(vars(module).items()):
+        if inspect.isfunction(value) and value.__module__ == module.__name__:
+            setattr(module, attribute, _track(value, attribute, path, number))
+    module.__course_tracked__ = True
+
+
+def _guard_inputs(function, display: str):
+    """Wrap ``function`` so that changing an array argument in place fails the test."""
+
+    @functools.wraps(function)
+    def guarded(*args, **kwargs):
+        named = list(zip(_argument_names(function, len(args)), args, strict=True)) + list(
+            kwargs.items()
+        )
+        snapshots = [(name, value, _copy(value)) for name, value in named]
+        protected = [(v, b) for _, v, b in snapshots if isinstance(v, np.ndarray)]
+        _PROTECTED.extend(protected)
+        try:
+            result = function(*args, **kwargs)
+        finally:
+            del _PROTECTED[len(_PROTECTED) - len(protected) :]
+        _changed_in_place(
+            function, display, args, kwargs, [s for s in snapshots if s[2] is not None]
+        )
+        return result
+
+    return guarded
+
+
+# --- The code under test, and the code it builds on ----------------------------------
+
+_UNDER_TEST: dict = {}
+
+
+def _earlier(dependency: str):
+    """What stands in for exercise ``dependency`` while another module is graded."""
+    if impl.has_reference():
+        return importlib.import_module(f"solutions.{dependency}")
+    module = impl.load(dependency)
+    track_module(module)
+    return module
+
+
+def _stand_in_for(name: str):
+    def stand_in(dependency: str):
+        try:
+            return _earlier(dependency)
+        except impl.ExerciseImportError as error:
+            here = impl._relative(impl.exercise_file(name, "course"))
+            there = impl._relative(impl.exercise_file(dependency, "course"))
+            number = impl.module_number(dependency)
+            label = f" (module {number})" if number else ""
+            raise impl.ExerciseImportError(
+                f"{here} cannot be graded until {there}{label} imports: "
+                + str(error).split(" does not import: ", 1)[-1]
+            ) from None
+
+    return stand_in
+
+
+def module_under_test(name: str):
+    """Exercise ``name`` as graded: the student's file, the earlier modules it imports
+    replaced by the reference where it is present (so each module's points measure its
+    own code), else by the student's own files."""
+    if impl.implementation() != "course":
+        return impl.load(name)
+    if name not in _UNDER_TEST:
+        _UNDER_TEST[name] = impl.load_isolated(name, _stand_in_for(name), prepare=track_module)
+    return _UNDER_TEST[name]
+
+
+_CHAINS: dict = {}
+
+
+def student_chain(name: str, student: frozenset[str] | set[str] | None = None):
+    """Exercise ``name`` with the student's files for the exercises in ``student`` (all of
+    them when None) and the reference for the others: the integration check."""
+    key = (name, None if student is None else frozenset(student))
+    if key in _CHAINS:
+        return _CHAINS[key]
+
+    def stand_in(dependency: str):
+        if student is None or dependency in student:
+            return student_chain(dependency, student)
+        return importlib.import_module(f"solutions.{dependency}")
+
+    _CHAINS[key] = impl.load_isolated(name, stand_in, prepare=track_module)
+    return _CHAINS[key]
+
+
 class Exercise:
     """Lazy handle on an exercise module, e.g. ``exercise("sfm.fundamental")``.
 
-    Attribute access imports the module from the chosen tree (``course/`` or
-    ``solutions/``) and returns the function wrapped by :func:`_guard_inputs`.
+    Attribute access imports the module (see :func:`module_under_test`) and returns the
+    function wrapped by :func:`_guard_inputs`.
     """
 
-    def __init__(self, name: str):
+    def __init__(self, name: str, earlier: bool = False):
         self.name = name
+        self.earlier = earlier
 
     @property
     def path(self) -> str:
         return str(impl.exercise_file(self.name).relative_to(impl.ROOT))
 
     def module(self):
-        return impl.load(self.name, isolate=True)
+        if self.earlier and impl.implementation() == "course":
+            return _earlier(self.name)
+        return module_under_test(self.name)
 
     def __getattr__(self, attribute: str):
         if attribute.startswith("__"):
@@ -107,8 +252,13 @@ class Exercise:
 
 
 def exercise(name: str) -> Exercise:
-    """The exercise module ``name`` of the implementation being graded."""
+    """The exercise module ``name`` under test, e.g. ``exercise("sfm.ransac")``."""
     return Exercise(name)
+
+
+def earlier_module(name: str) -> Exercise:
+    """An earlier module that a test builds on: the reference where it is present."""
+    return Exercise(name, earlier=True)
 
 
 def expect_value_error(function, *args, case: str, **kwargs) -> str:
@@ -150,11 +300,40 @@ def _student_frame(tb) -> str | None:
     return where
 
 
-def short_failure(excinfo: pytest.ExceptionInfo, timeout_s: float | None = None) -> str:
-    """The few lines a student sees for a failed test (never a full traceback)."""
+def _running_function(tb) -> tuple[str, str] | None:
+    """(name, path) of the deepest student function in the traceback ``tb``."""
+    found = None
+    while tb is not None:
+        found = _TRACKED.get(tb.tb_frame.f_code, found)
+        tb = tb.tb_next
+    return found
+
+
+def _one_line(error: BaseException, tb) -> str:
+    text = str(error).strip()
+    if isinstance(error, NotImplementedError | GradingFailure | impl.ExerciseImportError):
+        return text or type(error).__name__
+    where = _student_frame(tb)
+    return f"{type(error).__name__}: {text}" + (f" (at {where})" if where else "")
+
+
+def short_failure(
+    excinfo: pytest.ExceptionInfo, timeout_s: float | None = None, module: int | None = None
+) -> str:
+    """The few lines a student sees for a failed test (never a full traceback).
+
+    ``module`` is the syllabus number of the module under test: an exception that left a
+    function of another (earlier) module is reported against that function and module.
+    """
     error = excinfo.value
     text = str(error).strip()
-    if isinstance(error, NotImplementedError):
+    origin = getattr(error, "course_origin", None)
+    if origin is not None and module is not None and origin[2] not in (None, module):
+        name, path, number = origin
+        message = (
+            f"failed in `{name}`, module {number}: fix that first ({_one_line(error, excinfo.tb)})"
+        )
+    elif isinstance(error, NotImplementedError):
         message = text or f"not implemented yet ({_student_frame(excinfo.tb) or 'unknown place'})"
     elif isinstance(error, impl.ExerciseImportError | GradingFailure):
         message = text
@@ -162,19 +341,30 @@ def short_failure(excinfo: pytest.ExceptionInfo, timeout_s: float | None = None)
         # Our assertions carry their diagnostic as the message; drop pytest's rewrite detail.
         message = text.split("\nassert ")[0].strip() or "assertion failed"
     elif excinfo.typename == "Failed" and text.startswith("Timeout"):
+        seconds = timeout_s or DEFAULT_TIMEOUT_S
+        running = _running_function(excinfo.tb)
+        where = ""
+        if running is not None:
+            _HUNG[running[1], running[0]] = seconds
+            where = f" in {running[0]} ({running[1]})"
         message = (
-            f"timed out after {timeout_s or DEFAULT_TIMEOUT_S:g} s: an endless loop, or a Python "
-            "loop over many points where NumPy would be vectorised?"
+            f"timed out after {seconds:g} s{where}: an endless loop, or a Python loop over "
+            "many points where NumPy would be vectorised?"
         )
     elif excinfo.typename == "Failed":
         message = text
     else:
-        where = _student_frame(excinfo.tb)
-        message = f"{excinfo.typename}: {text}" + (f" (at {where})" if where else "")
+        message = _one_line(error, excinfo.tb)
     message = re.sub(r"\n\s*\n", "\n", message)
     if len(message) > MAX_MESSAGE_CHARS:
         message = message[: MAX_MESSAGE_CHARS - 3] + "..."
     return message
+
+
+def module_of(item: pytest.Item) -> int | None:
+    """The syllabus number of a test file, from its name: 2 for test_02_ransac.py."""
+    match = re.match(r"test_(\d+)_", Path(str(item.fspath)).name)
+    return int(match.group(1)) if match else None
 
 
 # --- Scores ---------------------------------------------------------------------------
@@ -298,7 +488,9 @@ class AutograderPlugin:
         report = yield
         if report.failed and call.excinfo is not None:
             marker = item.get_closest_marker("timeout")
-            report.longrepr = short_failure(call.excinfo, marker.args[0] if marker else None)
+            report.longrepr = short_failure(
+                call.excinfo, marker.args[0] if marker else None, module_of(item)
+            )
             # What the student's code printed stays out of the report (-s shows it).
             report.sections = [s for s in report.sections if not s[0].startswith("Captured")]
         return report
@@ -315,9 +507,16 @@ class AutograderPlugin:
             result.message = str(report.longrepr)
 
     def pytest_terminal_summary(self, terminalreporter) -> None:
-        if self.scores.results:
-            terminalreporter.section(f"score ({self.scores.implementation}/)")
-            terminalreporter.write_line(self.scores.table())
+        # The failures were shown above, one short message each; a second list of them
+        # ("FAILED ..." lines) would push the score off the screen.
+        terminalreporter.reportchars = ""
+
+    def pytest_unconfigure(self, config: pytest.Config) -> None:
+        # After pytest's own closing line, so that the score is the last thing shown.
+        terminal = config.pluginmanager.get_plugin("terminalreporter")
+        if self.scores.results and terminal is not None:
+            terminal.section(f"score ({self.scores.implementation}/)")
+            terminal.write_line(self.scores.table())
 
     def pytest_sessionfinish(self) -> None:
         path = self.config.getoption("--gradescope")

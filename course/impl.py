@@ -13,7 +13,9 @@ tree is self-consistent: the student's RANSAC calls the student's 8-point algori
 
 from __future__ import annotations
 
+import ast
 import importlib
+import importlib.util
 import os
 import sys
 import traceback
@@ -80,9 +82,9 @@ def load(name: str, *, isolate: bool = False):
     """Import exercise ``name`` (e.g. ``"sfm.ransac"``) from the chosen tree.
 
     Raises :class:`ExerciseImportError` with a one-line reason when the file does not
-    import. With ``isolate=True`` (used by the autograder), an exercise that fails only
-    because *another* exercise file it imports is broken is imported with the reference
-    version of that file standing in, so a syntax error in one file fails only that
+    import. With ``isolate=True``, an exercise that fails only because *another* exercise
+    file it imports is broken is imported with the reference version of that file standing
+    in (where the reference is present), so a syntax error in one file fails only that
     module's tests.
     """
     tree = implementation()
@@ -91,7 +93,13 @@ def load(name: str, *, isolate: bool = False):
         return importlib.import_module(module_name)
     except Exception as error:  # any error raised by student code while importing
         culprit = _failing_exercise(error, tree)
-        if isolate and tree == "course" and culprit is not None and culprit != name:
+        if (
+            isolate
+            and tree == "course"
+            and has_reference()
+            and culprit is not None
+            and culprit != name
+        ):
             stand_in = f"course.{culprit}"
             sys.modules[stand_in] = importlib.import_module(f"solutions.{culprit}")
             try:
@@ -100,3 +108,91 @@ def load(name: str, *, isolate: bool = False):
                 del sys.modules[stand_in]
         where = _relative(exercise_file(culprit or name, tree))
         raise ExerciseImportError(f"{where} does not import: {_describe(error)}") from None
+
+
+# --- Grading one module on its own ----------------------------------------------------
+
+
+def has_reference() -> bool:
+    """Whether the reference ``solutions/`` is here (the instructor's tree, Gradescope)."""
+    return (ROOT / "solutions" / "__init__.py").is_file()
+
+
+def module_number(name: str) -> int | None:
+    """The syllabus number of exercise ``name``, e.g. 1 for ``"sfm.fundamental"``."""
+    return SYLLABUS.get(name)
+
+
+# Exercise file -> module of the syllabus; an exercise depends only on earlier ones.
+SYLLABUS = {
+    "sfm.fundamental": 1,
+    "sfm.ransac": 2,
+    "sfm.essential": 3,
+    "sfm.triangulation": 4,
+    "sfm.nonlinear_triangulation": 5,
+    "sfm.pnp": 6,
+    "sfm.bundle_adjustment": 7,
+    "sfm.pipeline": 8,
+}
+
+
+def exercise_imports(name: str, tree: str = "course") -> list[str]:
+    """The other exercises that the file of ``name`` imports (relatively or by full name)."""
+    path = exercise_file(name, tree)
+    package = name.rsplit(".", 1)[0]
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.ImportFrom):
+            if node.level == 1 and node.module:
+                found.append(f"{package}.{node.module}")
+            elif node.level == 1:  # from . import ransac
+                found += [f"{package}.{alias.name}" for alias in node.names]
+            elif node.level == 0 and node.module and node.module.startswith(f"{tree}."):
+                found.append(node.module.split(".", 1)[1])
+        elif isinstance(node, ast.Import):
+            found += [a.name.split(".", 1)[1] for a in node.names if a.name.startswith(f"{tree}.")]
+    exercises = {f"{package}.{p.stem}" for p in (ROOT / tree / package).glob("*.py")}
+    return [dep for dep in dict.fromkeys(found) if dep in exercises and dep != name]
+
+
+def load_isolated(name: str, stand_in, prepare=None):
+    """A fresh copy of the student's exercise ``name``, its exercise imports bound to
+    ``stand_in(dep)``.
+
+    The file of ``course/<name>.py`` is executed as a new module object while
+    ``sys.modules`` holds ``stand_in(dep)`` for every exercise ``dep`` it imports (the
+    reference, or the student's own module), then ``sys.modules`` is put back: the
+    student's other files, and other tests, never see this copy. ``prepare(module)``, if
+    given, runs on the executed module before it is returned.
+    """
+    path = exercise_file(name, "course")
+    try:
+        dependencies = exercise_imports(name)
+    except SyntaxError as error:
+        raise ExerciseImportError(
+            f"{_relative(path)} does not import: {_describe(error)}"
+        ) from None
+    full = f"course.{name}"
+    importlib.import_module(full.rsplit(".", 1)[0])  # the package, e.g. course.sfm
+    saved = {key: sys.modules.get(key) for key in [full] + [f"course.{d}" for d in dependencies]}
+    try:
+        for dependency in dependencies:
+            sys.modules[f"course.{dependency}"] = stand_in(dependency)
+        spec = importlib.util.spec_from_file_location(full, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[full] = module  # dataclasses and pickling look their module up here
+        try:
+            spec.loader.exec_module(module)
+        except Exception as error:
+            raise ExerciseImportError(
+                f"{_relative(path)} does not import: {_describe(error)}"
+            ) from None
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                sys.modules.pop(key, None)
+            else:
+                sys.modules[key] = value
+    if prepare is not None:
+        prepare(module)
+    return module

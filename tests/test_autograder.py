@@ -3,10 +3,12 @@ broken or hanging student code is contained, and results.json is what Gradescope
 
 from __future__ import annotations
 
+import ast
 import re
 import shutil
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -40,9 +42,34 @@ def test_reference_scores_full_marks(reference_run):
     assert "grading solutions/" in reference_run.output
 
 
-def test_every_module_has_a_row_in_the_score_table(reference_run):
-    for label in ("Module 1: fundamental matrix", "Module 2: RANSAC"):
-        assert re.search(rf"^{re.escape(label)}\s+\d", reference_run.output, re.M), label
+def _module_labels() -> list[str]:
+    """The first docstring line of every autograder test file, in syllabus order."""
+    labels = []
+    for path in sorted((ROOT / "course" / "tests").glob("test_*.py")):
+        doc = ast.get_docstring(ast.parse(path.read_text()))
+        labels.append(doc.splitlines()[0].rstrip("."))
+    return labels
+
+
+def test_every_module_has_a_row_in_the_score_table(reference_run, stub_run):
+    labels = _module_labels()
+    assert len(labels) >= 8 and labels[0] == "Module 1: fundamental matrix", labels
+    for run in (reference_run, stub_run):
+        rows = re.findall(r"^(Module \d+: .+?)\s{2,}(\S+)\s+(\S+)\s+(\d+)/(\d+)", run.output, re.M)
+        assert [row[0] for row in rows] == labels, rows
+        for label, earned, possible, passed, tests in rows:
+            expected = possible if run is reference_run else "0"
+            assert earned == expected and float(possible) > 0, (label, earned, possible)
+            assert (passed == tests) == (run is reference_run), (label, passed, tests)
+
+
+def test_the_score_is_the_last_thing_shown(reference_run, stub_run):
+    for run in (reference_run, stub_run):
+        lines = run.output.rstrip().splitlines()
+        assert re.fullmatch(r"total\s+\S+\s+\S+\s+\(\d+%\)", lines[-1]), lines[-5:]
+        # pytest's closing line comes before the table, and no "FAILED ..." list follows it.
+        assert re.search(r"^=+ \d+ (passed|failed).* in [\d.]+s", run.output, re.M)
+        assert not re.search(r"^FAILED ", run.output, re.M), run.output[-2000:]
 
 
 def test_stubs_score_zero_with_one_line_failures(stub_run):
@@ -51,8 +78,8 @@ def test_stubs_score_zero_with_one_line_failures(stub_run):
     assert tests and all(t["status"] == "failed" for t in tests)
     assert stub_run.results["score"] == 0
     # Failures only: no test errors (collection or fixture errors would say "error").
-    summary = stub_run.output.strip().splitlines()[-1]
-    assert "error" not in summary and "failed" in summary, summary
+    (summary,) = re.findall(r"^=+ (\d+ failed.*) =+$", stub_run.output, re.M)
+    assert "error" not in summary, summary
     for test in tests:
         message = test["output"]
         assert "\n" not in message and "Traceback" not in message, message
@@ -113,6 +140,36 @@ def test_an_import_error_is_reported_with_the_file(project_copy):
     }
 
 
+def test_a_hang_costs_one_time_out(project_copy):
+    for name in ("fundamental", "ransac"):
+        _use_reference(project_copy, name)
+    path = project_copy / "course/sfm/fundamental.py"
+    source = path.read_text()
+    body = '    F = check_array(F, "F", (3, 3))\n    x1 = check_array(x1, "x1", (None, 2))\n    x2'
+    assert source.count(body) == 1
+    path.write_text(source.replace(body, "    while True:\n        pass\n" + body))
+    start = time.perf_counter()
+    run = grade(project_copy, "--test-timeout", "6", "-k", "test_01 or test_02")
+    seconds = time.perf_counter() - start
+    module1 = run.tests("Module 1")
+    calls = [t for t in module1 if "sampson" in t["name"]]
+    timed_out = [t for t in module1 if t["output"].startswith("timed out after 6 s")]
+    # The first test that calls it waits 6 s and names the function; the others fail at once.
+    assert len(timed_out) == 1, module1
+    assert (
+        "timed out after 6 s in sampson_distance (course/sfm/fundamental.py)"
+        in (timed_out[0]["output"])
+    )
+    later = [t for t in calls if t not in timed_out]
+    assert len(later) >= 3, calls
+    for test in later:
+        assert test["status"] == "failed"
+        assert test["output"] == "sampson_distance did not return within 6 s in an earlier test"
+    # Module 2 is graded with the reference Sampson distance standing in: it loses nothing.
+    assert all(t["status"] == "passed" for t in run.tests("Module 2")), run.tests("Module 2")
+    assert seconds < 2 * 6 + 30, seconds
+
+
 def test_a_hanging_function_is_stopped(project_copy):
     _use_reference(project_copy, "fundamental")
     stub = project_copy / "course/sfm/ransac.py"
@@ -120,7 +177,12 @@ def test_a_hanging_function_is_stopped(project_copy):
     stub.write_text(stub.read_text().replace(body, "    while True:\n        pass\n" + body))
     run = grade(project_copy, "--test-timeout", "1", "-k", "bad_input or rng or sampson")
     module2 = run.tests("Module 2")
-    assert module2 and all(t["output"].startswith("timed out after 1 s") for t in module2), module2
+    first, *later = module2
+    assert first["output"].startswith("timed out after 1 s in get_inliers_ransac"), first
+    assert later and all(
+        t["output"] == "get_inliers_ransac did not return within 1 s in an earlier test"
+        for t in later
+    ), later
     assert all(t["status"] == "passed" for t in run.tests("Module 1"))
 
 

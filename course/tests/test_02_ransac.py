@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from course.grader import GradingFailure, exercise, expect_value_error
+from course.grader import GradingFailure, earlier_module, exercise, expect_value_error
 from data_synthetic.scenes import sampson_error_px, two_view_problem
 
 from .common import as_array, describe, matrix_distance_up_to_scale
 
 ransac = exercise("sfm.ransac")
-fm = exercise("sfm.fundamental")
+fm = earlier_module("sfm.fundamental")
 points = pytest.mark.points
 
 
