@@ -39,15 +39,17 @@ def test_figures_with_the_reference_writes_every_figure_and_the_report(tmp_path)
         assert f"]({name})" in report and f'src="{name}"' in html
 
 
-def test_figures_with_the_stubs_fails_in_one_line(tmp_path):
+def test_figures_with_the_stubs_marks_every_module_and_exits_0(tmp_path):
     done = course("figures", "--out", str(tmp_path))
-    assert done.returncode == 2
-    last = done.stderr.strip().splitlines()[-1]
-    assert last == (
-        "course figures: estimate_fundamental_matrix in course/sfm/fundamental.py is not "
-        "implemented yet (or run with --solutions for the reference)"
-    )
+    assert done.returncode == 0, done.stderr[-2000:]
     assert "Traceback" not in done.stderr
+    last = done.stdout.strip().splitlines()[-1]
+    assert last == f"8 of 8 modules not implemented yet: see {tmp_path / 'REPORT.md'}"
+    report = (tmp_path / "REPORT.md").read_text()
+    assert (
+        "**Not implemented yet**: estimate_fundamental_matrix in course/sfm/fundamental.py is "
+        "not implemented yet"
+    ) in report
 
 
 def test_course_impl_environment_variable_selects_the_reference(tmp_path):
@@ -79,6 +81,28 @@ def test_data_regenerates_the_building(tmp_path):
     expected = ["1.png", "2.png", "3.png", "4.png", "5.png", "calibration.txt"]
     expected += [f"matching{i}.txt" for i in range(1, 5)] + ["ground_truth.json"]
     assert names == sorted(expected)
+
+
+def test_data_has_no_solutions_option():
+    done = course("data", "--solutions")
+    assert done.returncode == 2
+    assert "unrecognized arguments: --solutions" in done.stderr
+
+
+@pytest.mark.parametrize(
+    "command, words",
+    [
+        ("figures", ["REPORT.md", "index.html", "not implemented yet", "(default: figures/)"]),
+        ("grade", ["autograder", "pytest", "--gradescope", "results.json"]),
+        ("data", ["ground_truth.json", "whichever implementation", "(default: data_synthetic/)"]),
+    ],
+)
+def test_every_command_describes_itself(command, words):
+    done = course(command, "--help")
+    assert done.returncode == 0, done.stderr
+    text = " ".join(done.stdout.split())
+    for word in words:
+        assert word in text, (command, word)
 
 
 @pytest.mark.parametrize("args", [["nosuchcommand"], ["figures", "--nosuchoption"], []])

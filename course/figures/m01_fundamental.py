@@ -13,6 +13,10 @@ from data_synthetic.scenes import sampson_error_px
 from .. import impl
 from . import Section, Table
 
+TITLE = "Module 1: fundamental matrix"
+# The context.results entries this module makes for later ones.
+PROVIDES: tuple[str, ...] = ()
+
 PAIR = (1, 2)
 
 
@@ -64,7 +68,7 @@ def render(context) -> Section:
     figure.tight_layout()
     name = context.save(figure, "01_epipolar_lines.png")
     return Section(
-        "Module 1: fundamental matrix",
+        TITLE,
         [
             "The normalised 8-point algorithm on the matches of the first image pair. "
             "With outliers among the matches the least-squares F is useless; on the true "

@@ -16,6 +16,10 @@ from data_synthetic.scenes import sampson_error_px
 from .. import impl
 from . import Section, Table
 
+TITLE = "Module 2: RANSAC"
+# The context.results entries this module makes for later ones.
+PROVIDES: tuple[str, ...] = ("ransac",)
+
 PAIR = (1, 2)
 
 
@@ -82,7 +86,7 @@ def render(context) -> Section:
     ax.legend()
     histogram = context.save(figure, "02_sampson_histogram.png")
     return Section(
-        "Module 2: RANSAC",
+        TITLE,
         [
             "RANSAC fits F to random samples of 8 matches, keeps the hypothesis with the "
             "best MSAC score (squared Sampson distances truncated at the threshold) and "

@@ -15,6 +15,10 @@ from course.provided.geometry import rotation_angle_deg, skew
 from .. import impl
 from . import Section, Table
 
+TITLE = "Module 3: essential matrix"
+# The context.results entries this module makes for later ones.
+PROVIDES: tuple[str, ...] = ("essential",)
+
 PAIR = (1, 2)
 
 
@@ -89,7 +93,7 @@ def render(context) -> Section:
         f"E of images {PAIR[0]} and {PAIR[1]}, from the F that RANSAC fitted to its inliers",
     )
     return Section(
-        "Module 3: essential matrix",
+        TITLE,
         [
             "E = K^T F K with its singular values set to (1, 1, 0). Its SVD gives two "
             "rotations and two opposite centres C = +-V[:, 2]: four poses for camera 2. "

@@ -19,6 +19,10 @@ from .. import impl
 from . import Section, Table
 from .m03_essential import PAIR, angle_deg, ransac_of_pair, relative_truth
 
+TITLE = "Module 4: triangulation"
+# The context.results entries this module makes for later ones.
+PROVIDES: tuple[str, ...] = ("triangulation",)
+
 # Which cameras a point is in front of: (in front of camera 1, in front of camera 2).
 CLASSES = {
     (True, True): ("in front of both", "tab:green"),
@@ -163,7 +167,7 @@ def render(context) -> Section:
     figure.tight_layout()
     name = context.save(figure, "04_pose_candidates.png")
     return Section(
-        "Module 4: triangulation",
+        TITLE,
         [
             "Each candidate pose triangulates the same matches (DLT) to different points. "
             "Only the true pose puts them in front of both cameras; the baseline reversed "

@@ -21,6 +21,10 @@ from data_synthetic.building import pair_outliers
 from .. import impl
 from . import Section, Table
 
+TITLE = "Module 5: nonlinear triangulation"
+# The context.results entries this module makes for later ones.
+PROVIDES: tuple[str, ...] = ("nonlinear_triangulation",)
+
 PAIR = (1, 2)
 
 
@@ -176,7 +180,7 @@ def render(context) -> Section:
     close_up = context.save(figure, "05_points_close_up.png")
 
     return Section(
-        "Module 5: nonlinear triangulation",
+        TITLE,
         [
             "The DLT minimises an algebraic error; nonlinear triangulation moves each point to "
             "the minimum of its reprojection error in both views (Levenberg-Marquardt, point by "

@@ -25,6 +25,10 @@ from .. import impl
 from . import Section, Table
 from .m05_nonlinear_triangulation import PAIR, two_view_start
 
+TITLE = "Module 6: PnP"
+# The context.results entries this module makes for later ones.
+PROVIDES: tuple[str, ...] = ("pnp",)
+
 
 def reconstruction_of_pair(context) -> dict:
     """Module 5's refined points of the first pair (see ``two_view_start``)."""
@@ -187,7 +191,7 @@ def render(context) -> Section:
     close_up = context.save(figure, "06_camera_centres_close_up.png")
 
     return Section(
-        "Module 6: PnP",
+        TITLE,
         [
             "Each image outside the first pair is registered from the first pair's 3D points: "
             "RANSAC over 6-point linear PnP (DLT) samples with the threshold on the "

@@ -25,6 +25,10 @@ from course.provided.plotting import draw_camera_from_above
 from .. import impl
 from . import Section, Table
 
+TITLE = "Module 7: bundle adjustment"
+# The context.results entries this module makes for later ones.
+PROVIDES: tuple[str, ...] = ("bundle_adjustment",)
+
 SEED = 7
 ROTATION_DEG, CENTRE_M, POINT_M = 1.0, 0.3, 0.1
 
@@ -174,7 +178,7 @@ def render(context) -> Section:
     poses = context.save(figure, "07_camera_poses.png")
 
     return Section(
-        "Module 7: bundle adjustment",
+        TITLE,
         [
             "Bundle adjustment refines all camera poses and points at once by Levenberg-"
             "Marquardt on the reprojection error, with the analytic sparse Jacobian and the "

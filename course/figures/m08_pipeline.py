@@ -18,6 +18,10 @@ from course.provided.alignment import align_cameras, pose_errors, scene_size
 from .. import impl
 from . import Section, Table
 
+TITLE = "Module 8: the SfM pipeline"
+# The context.results entries this module makes for later ones.
+PROVIDES: tuple[str, ...] = ("reconstruction",)
+
 
 def _aligned_poses(rec, truth, C, R):
     """Errors of the cameras (C, R) (in rec's image order) after their own alignment."""
@@ -138,12 +142,13 @@ def render(context) -> Section:
     )
     ax.set_ylabel("RMS reprojection error (px)")
     ax.set_yscale("log")
-    ax.legend()
+    # Above the axes: inside, the legend would hide the highest points.
+    ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), frameon=False)
     curve = context.save(figure, "08_stage_errors.png")
 
     summary = rec.summary()
     return Section(
-        "Module 8: the SfM pipeline",
+        TITLE,
         [
             f"reconstruct registered {rec.n_images} of {context.dataset.n_images} images "
             f"(initial pair {rec.info.get('initial_pair')}, then in the order "
