@@ -30,22 +30,62 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     figures = commands.add_parser(
-        "figures", help="render every figure and figures/REPORT.md on the bundled data"
+        "figures",
+        help="render every figure and figures/REPORT.md on the bundled data",
+        description=(
+            "Render the figures of every module (1 to 8) on the bundled synthetic building "
+            "with the student's code in course/ (or, with --solutions, the reference in "
+            "solutions/), and write them as OUT/NN_*.png with OUT/REPORT.md (the tables, "
+            "with links to the figures) and OUT/index.html (the same, figures shown). With "
+            "the student's code, a module that is not implemented yet (or that fails) gets a "
+            "one-line section in the report saying why, and the other modules still render; "
+            "the command then ends with a note that counts them."
+        ),
     )
-    figures.add_argument("--out", type=Path, default=Path("figures"), help="output folder")
+    figures.add_argument(
+        "--out",
+        type=Path,
+        default=Path("figures"),
+        help="output folder, created if needed (default: figures/)",
+    )
     _common(figures)
 
     grade = commands.add_parser(
-        "grade", help="run the autograder (pytest course/) and print the score table"
+        "grade",
+        help="run the autograder (pytest course/) and print the score table",
+        description=(
+            "Run the autograder, pytest on course/ (the student's code, or with --solutions "
+            "the reference), and print the score of every module in a table at the end; "
+            "with --gradescope PATH, also write Gradescope's results.json. Other options are "
+            "passed on to pytest, e.g. 'course grade -k ransac' or 'course grade -x'. The "
+            "exit status is pytest's."
+        ),
     )
-    grade.add_argument("--gradescope", metavar="PATH", help="also write Gradescope's results.json")
+    grade.add_argument(
+        "--gradescope",
+        metavar="PATH",
+        help="also write the results in Gradescope's results.json format to PATH",
+    )
     _common(grade)
 
-    data = commands.add_parser("data", help="regenerate the bundled synthetic datasets")
-    data.add_argument(
-        "--out", type=Path, default=Path("data_synthetic"), help="folder to write them into"
+    data = commands.add_parser(
+        "data",
+        help="regenerate the bundled synthetic datasets",
+        description=(
+            "Regenerate the bundled synthetic datasets from their generators in "
+            "data_synthetic/: OUT/building/ with its images 1.png ... 5.png, calibration.txt, "
+            "matching1.txt ... matching4.txt and ground_truth.json. The data are the same "
+            "whichever implementation is chosen (no exercise code runs): there is no "
+            "--solutions. The generators' seeds are fixed."
+        ),
     )
-    _common(data)
+    data.add_argument(
+        "--out",
+        type=Path,
+        default=Path("data_synthetic"),
+        help="folder to write them into (default: data_synthetic/)",
+    )
+    data.set_defaults(solutions=False)  # no --solutions: no exercise code runs
 
     sfm = commands.add_parser(
         "sfm",
@@ -81,10 +121,22 @@ def _grade(args: argparse.Namespace, extra: list[str]) -> int:
 
 
 def _figures(args: argparse.Namespace) -> int:
-    from .figures import render_all
+    from .figures import FAILED, NOT_IMPLEMENTED, SKIPPED, render_all
 
-    report = render_all(args.out)
-    print(f"wrote {report} and {len(list(args.out.glob('*.png')))} figures in {args.out}/")
+    rendering = render_all(args.out)
+    print(f"wrote {rendering.report} and {len(rendering.figures)} figures in {args.out}/")
+    n = len(rendering.modules)
+    counts = [
+        (rendering.count(NOT_IMPLEMENTED), "not implemented yet"),
+        (rendering.count(SKIPPED), "skipped"),
+        (rendering.count(FAILED), "failed"),
+    ]
+    if any(count for count, _ in counts):
+        first, *others = [(c, what) for c, what in counts if c]
+        modules = "module" if n == 1 else "modules"
+        note = f"{first[0]} of {n} {modules} {first[1]}"
+        note += "".join(f", {count} {what}" for count, what in others)
+        print(f"{note}: see {rendering.report}")
     return 0
 
 
@@ -117,7 +169,36 @@ def _jsonable(value):
 
 def _sfm(args: argparse.Namespace) -> int:
     """``course sfm``: reconstruct, write OUT/sparse/ (COLMAP text), OUT/points.ply and
-    OUT/report.json (see ``course sfm --help``)."""
+    OUT/report.json (see ``course sfm --help``).
+
+    When it fails, what it created goes: OUT itself (and the parents it made) when it did
+    not exist before, else the entries of OUT that were not there before.
+    """
+    import shutil
+
+    out = Path(args.out)
+    created = None  # the topmost folder of OUT's path that does not exist yet
+    for folder in [out, *out.parents]:
+        if folder.exists() or folder.is_symlink():
+            break
+        created = folder
+    before = set(out.iterdir()) if created is None and out.is_dir() else set()
+    try:
+        return _reconstruct(args)
+    except BaseException:
+        if created is not None:
+            shutil.rmtree(created, ignore_errors=True)
+        elif out.is_dir():
+            for path in set(out.iterdir()) - before:
+                if path.is_dir() and not path.is_symlink():
+                    shutil.rmtree(path, ignore_errors=True)
+                else:
+                    path.unlink(missing_ok=True)
+        raise
+
+
+def _reconstruct(args: argparse.Namespace) -> int:
+    """The work of ``course sfm``, which cleans up after it when it fails."""
     import dataclasses
     import json
     import time
@@ -178,6 +259,7 @@ def _sfm(args: argparse.Namespace) -> int:
         )
         if not args.from_images:
             accuracy["noise_px"] = truth["noise_px"]  # the matching files' pixel noise
+            accuracy["units"]["noise_px"] = "pixels (std of the noise on each coordinate)"
     report = {
         "dataset": str(data),
         "implementation": impl.implementation(),

@@ -69,6 +69,14 @@ def test_sfm_on_the_building_writes_the_model_the_cloud_and_the_report(building_
     assert accuracy["rotation_deg"]["max"] < 0.2
     assert accuracy["centre_fraction"]["max"] < 0.01
     assert accuracy["points"]["fraction"] >= 0.95
+    # Every quantity of the accuracy has its unit, the first entry of the block.
+    units = accuracy["units"]
+    assert next(iter(accuracy)) == "units"
+    quantities = [k for k in accuracy if k not in ("units", "alignment", "points")]
+    quantities += [f"points.{k}" for k in accuracy["points"]]
+    assert sorted(units) == sorted(quantities)
+    assert units["centre_fraction"].startswith("fraction of scene_size")
+    assert units["rotation_deg"] == "degrees" and units["noise_px"].startswith("pixels")
     # Strict JSON: no NaN.
     assert "NaN" not in (out / "report.json").read_text()
 
@@ -226,6 +234,7 @@ def one_line_error(done, start: str) -> str:
 def test_a_missing_folder_is_a_one_line_error(tmp_path):
     done = course("sfm", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o"), "--solutions")
     assert one_line_error(done, "course sfm: ").endswith("dataset folder does not exist")
+    assert not (tmp_path / "o").exists()
 
 
 def test_a_malformed_dataset_names_file_and_line(tmp_path):
@@ -234,9 +243,10 @@ def test_a_malformed_dataset_names_file_and_line(tmp_path):
     lines = (data / "matching2.txt").read_text().splitlines()
     lines[4] = lines[4].replace(" ", " x ", 1)
     (data / "matching2.txt").write_text("\n".join(lines) + "\n")
-    done = course("sfm", str(data), "--out", str(tmp_path / "o"), "--solutions")
+    done = course("sfm", str(data), "--out", str(tmp_path / "o" / "run"), "--solutions")
     line = one_line_error(done, "course sfm: ")
     assert "matching2.txt, line 5" in line
+    assert not (tmp_path / "o").exists()  # OUT and the parent it made are gone
 
 
 def test_from_images_without_images_is_a_one_line_error(tmp_path):
@@ -245,6 +255,7 @@ def test_from_images_without_images_is_a_one_line_error(tmp_path):
     shutil.copy(BUNDLED_DIR / "calibration.txt", data)
     done = course("sfm", str(data), "--out", str(tmp_path / "o"), "--from-images", "--solutions")
     assert "needs at least 2 images" in one_line_error(done, "course sfm: ")
+    assert not (tmp_path / "o").exists()
 
 
 def test_the_stub_is_a_one_line_error(tmp_path):
@@ -253,6 +264,32 @@ def test_the_stub_is_a_one_line_error(tmp_path):
         "course sfm: reconstruct in course/sfm/pipeline.py is not implemented yet "
         "(or run with --solutions for the reference)"
     )
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_failure_keeps_an_output_folder_that_was_there_and_its_files(tmp_path):
+    out = tmp_path / "o"
+    (out / "sparse").mkdir(parents=True)
+    (out / "notes.txt").write_text("mine")
+    (out / "sparse" / "old.txt").write_text("mine too")
+    data = tmp_path / "photos"
+    data.mkdir()
+    for name in ("calibration.txt", "1.png", "2.png"):
+        shutil.copy(BUNDLED_DIR / name, data)
+    # The stub fails after the matching was written into OUT/matching/.
+    done = course("sfm", str(data), "--out", str(out), "--from-images")
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert (
+        done.stderr.strip()
+        .splitlines()[-1]
+        .startswith("course sfm: reconstruct in course/sfm/pipeline.py is not implemented yet")
+    )
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == [
+        "notes.txt",
+        "sparse",
+        "sparse/old.txt",
+    ]
+    assert (out / "notes.txt").read_text() == "mine"
 
 
 def test_sfm_needs_out(tmp_path):

@@ -37,6 +37,7 @@ from .checks import check_array, check_same_length
 from .geometry import rotation_angle_deg
 
 __all__ = [
+    "ACCURACY_UNITS",
     "Similarity",
     "align_cameras",
     "pose_errors",
@@ -213,6 +214,25 @@ def pose_errors(
     }
 
 
+# The unit of every quantity of reconstruction_accuracy(), by key ("points.x" for the
+# entry x of "points"); "truth length unit" is that of the ground truth's coordinates
+# (metres for the bundled building).
+ACCURACY_UNITS = {
+    "scene_size": "truth length unit (diagonal of the true points' bounding box)",
+    "rotation_deg": "degrees",
+    "centre": "truth length unit",
+    "centre_fraction": "fraction of scene_size (0.01 = 1%)",
+    "points.tolerance": "truth length unit",
+    "points.rows": "count",
+    "points.reconstructable_rows": "count",
+    "points.within_tolerance": "count",
+    "points.fraction": "fraction of points.reconstructable_rows",
+    "points.median_error": "truth length unit",
+    "points.p95_error": "truth length unit",
+    "points.max_error": "truth length unit",
+}
+
+
 def reconstruction_accuracy(
     reconstruction,
     truth: dict,
@@ -236,13 +256,14 @@ def reconstruction_accuracy(
         method: the cameras' alignment (:func:`align_cameras`).
 
     Returns:
-        ``{"scene_size", "alignment", "rotation_deg": {"per_image", "median", "max"},
+        ``{"units", "scene_size", "alignment", "rotation_deg": {"per_image", "median", "max"},
         "centre": {"per_image", "median", "max"} (truth units), "centre_fraction":
         {"per_image", "median", "max"}}`` and ``"points"``:
         ``tolerance``, ``rows``, ``reconstructable_rows`` (rows with at least two correct
         observations), ``within_tolerance``, ``fraction`` (of the reconstructable rows),
         ``median_error``, ``p95_error``, ``max_error`` (truth units, after a robust
         Umeyama alignment of the points, :func:`robust_umeyama`) when ``dataset`` is given.
+        ``units`` (:data:`ACCURACY_UNITS`) says the unit of every quantity.
     """
     rec = reconstruction
     lookup = {int(i): k for k, i in enumerate(truth["image_id"])}
@@ -268,6 +289,7 @@ def reconstruction_accuracy(
         }
 
     result = {
+        "units": dict(ACCURACY_UNITS),
         "scene_size": size,
         "alignment": method,
         "rotation_deg": stats(errors["rotation_deg"]),
