@@ -124,7 +124,8 @@ def _figures(args: argparse.Namespace) -> int:
     from .figures import FAILED, NOT_IMPLEMENTED, SKIPPED, render_all
 
     rendering = render_all(args.out)
-    print(f"wrote {rendering.report} and {len(rendering.figures)} figures in {args.out}/")
+    count = len(rendering.figures)
+    print(f"wrote {rendering.report} and {count} figure{'' if count == 1 else 's'} in {args.out}/")
     n = len(rendering.modules)
     counts = [
         (rendering.count(NOT_IMPLEMENTED), "not implemented yet"),
