@@ -4,6 +4,12 @@ The autograder builds its test cases from these: a two-view problem for the fund
 matrix, RANSAC, the essential matrix and triangulation, and a multi-view scene for PnP
 and bundle adjustment. Everything is deterministic given ``seed`` (or ``rng``).
 
+Hidden cases: an integer seed is combined with the environment variable
+``COURSE_CASE_SEED`` when it is set (see :func:`case_rng`), so the graded run of a class
+(the Gradescope autograder sets a value drawn when it is built) draws other cases than
+the visible tests, and an answer hard-coded to the visible cases fails. Unset, or ``0``,
+the cases are the visible ones.
+
 Conventions (as in the course): a pose is ``(C, R)``, ``C`` the camera centre in the world
 and ``R`` world-to-camera, so ``x ~ K R (X - C)``; pixels are ``[u, v]`` = (column, row)
 with pixel centres at integer coordinates (OpenCV), so an image of size ``(W, H)`` covers
@@ -23,6 +29,7 @@ outlier sampler shared with ``data_synthetic.building``.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,9 +45,26 @@ __all__ = [
     "pure_rotation_problem",
     "random_pixels",
     "random_intrinsics",
+    "case_rng",
     "sampson_error_px",
     "two_view_problem",
 ]
+
+CASE_SEED_ENV = "COURSE_CASE_SEED"
+
+
+def case_rng(seed=None) -> np.random.Generator:
+    """The generator of a test case: ``seed`` (an int, a Generator or None) as
+    ``check_rng`` makes it, or, when ``COURSE_CASE_SEED`` is set to a non-zero integer
+    and ``seed`` is an int, a stream keyed by both (the hidden cases)."""
+    key = os.environ.get(CASE_SEED_ENV, "").strip()
+    if key in ("", "0") or isinstance(seed, np.random.Generator) or seed is None:
+        return check_rng(seed)
+    try:
+        return np.random.default_rng([int(key), int(seed)])
+    except ValueError:
+        raise ValueError(f"{CASE_SEED_ENV} must be a non-negative integer, got {key!r}") from None
+
 
 # Margin (px) between true projections and the image border, so that pixel noise of a
 # few px keeps observations inside the image.
@@ -54,7 +78,7 @@ def random_intrinsics(rng=None, width: int = 800, height: int = 600) -> np.ndarr
     equal), principal point within 3 % of the image size from the centre
     ``((W - 1) / 2, (H - 1) / 2)``, no skew. ``rng``: None, an int seed or a Generator.
     """
-    rng = check_rng(rng)
+    rng = case_rng(rng)
     if width < 2 or height < 2:
         raise ValueError(f"width and height must be at least 2, got {width} x {height}")
     fx = rng.uniform(400.0, 1000.0)
@@ -228,7 +252,7 @@ def two_view_problem(
     and ``H`` the infinite homography; outliers are then at least ``outlier_min_px`` from
     ``H x1``. ``seed``: an int or a numpy Generator.
     """
-    rng = check_rng(seed)
+    rng = case_rng(seed)
     if int(n_points) < 1:
         raise ValueError(f"n_points must be at least 1, got {n_points}")
     n_points = int(n_points)
@@ -425,7 +449,7 @@ def multi_view_scene(
     ``round(outlier_fraction * O)`` observations at random are replaced by an in-image
     pixel at least ``outlier_min_px`` from the true projection.
     """
-    rng = check_rng(seed)
+    rng = case_rng(seed)
     if int(n_views) < 2 or int(n_points) < 1:
         raise ValueError(f"need n_views >= 2 and n_points >= 1, got {n_views} and {n_points}")
     n_views, n_points = int(n_views), int(n_points)
