@@ -1,0 +1,112 @@
+"""Mistakes in module 8, the incremental pipeline (solutions/sfm/pipeline.py)."""
+
+from . import Mutant
+
+FILE = "sfm/pipeline.py"
+
+MUTANTS = [
+    Mutant(
+        id="pair-arguments-swapped",
+        module=8,
+        file=FILE,
+        function="ransac_on_all_pairs",
+        find="get_inliers_ransac(x_i, x_j, threshold=threshold, rng=rng)",
+        replace="get_inliers_ransac(x_j, x_i, threshold=threshold, rng=rng)",
+        phrase="satisfies x_i^T F x_j = 0",
+        mistake="RANSAC called with the two images swapped: the pair's F is F^T",
+    ),
+    Mutant(
+        id="min-matches-ignored",
+        module=8,
+        file=FILE,
+        function="ransac_on_all_pairs",
+        find="        if len(rows) < max(8, min_matches):\n",
+        replace="        if len(rows) < 8:\n",
+        phrase="the pairs should be",
+        mistake="min_matches not used: every pair with 8 matches is kept",
+    ),
+    Mutant(
+        id="ransac-rng-not-passed",
+        module=8,
+        file=FILE,
+        function="ransac_on_all_pairs",
+        find="get_inliers_ransac(x_i, x_j, threshold=threshold, rng=rng)",
+        replace="get_inliers_ransac(x_i, x_j, threshold=threshold)",
+        phrase="the same rng seed should give the same reconstruction",
+        mistake="RANSAC on the pairs draws from a fresh generator, not from rng",
+    ),
+    Mutant(
+        id="initial-pair-most-inliers",
+        module=8,
+        file=FILE,
+        function="choose_initial_pair",
+        find="    wide = [key for key, angle in angles.items() if angle >= min_angle_deg]\n",
+        replace="    wide = list(angles)\n",
+        phrase="although its median triangulation angle is",
+        mistake="the initial pair with the most inliers, whatever its baseline",
+    ),
+    Mutant(
+        id="no-reprojection-filter",
+        module=8,
+        file=FILE,
+        function="filter",
+        find='bad = ~(errors <= self.options["max_reprojection_px"])',
+        replace="bad = ~np.isfinite(errors)",
+        phrase="of the observations used are outliers",
+        mistake="observations never dropped by their reprojection error (only behind a camera)",
+    ),
+    Mutant(
+        id="no-nonlinear-pnp",
+        module=8,
+        file=FILE,
+        function="register",
+        find="        C, R = nonlinear_pnp(X[inliers], x[inliers], self.K, C, R)\n",
+        replace="",
+        phrase="did not change the error",
+        mistake="nonlinear PnP not run after PnP RANSAC",
+    ),
+    Mutant(
+        id="no-ba-after-registration",
+        module=8,
+        file=FILE,
+        function="reconstruct",
+        find=(
+            '            if bundle_adjust == "each":\n'
+            "                builder.bundle_adjust()\n"
+            "                builder.filter()\n"
+        ),
+        replace="",
+        phrase="not a minimum of the reprojection error",
+        mistake="bundle adjustment only on the initial pair, never after a registration",
+    ),
+    Mutant(
+        id="ba-gauge-second-camera",
+        module=8,
+        file=FILE,
+        function="bundle_adjust",
+        find="self.K, camera, point, uv, (0,))",
+        replace="self.K, camera, point, uv, (1,))",
+        phrase="the first registered image is the world frame",
+        mistake="bundle adjustment holds the second camera of the initial pair, not the first",
+    ),
+    Mutant(
+        id="translation-for-centre",
+        module=8,
+        file=FILE,
+        function="result",
+        find="C=np.array([self.cameras[i][0] for i in self.order]),",
+        replace="C=np.array([-self.cameras[i][1] @ self.cameras[i][0] for i in self.order]),",
+        phrase="you returned the translation t = -R C as the centre",
+        mistake="the translation t = -R C returned as the camera centre",
+    ),
+    Mutant(
+        id="rotation-transposed",
+        module=8,
+        file=FILE,
+        function="result",
+        find="R=np.array([self.cameras[i][1] for i in self.order]),",
+        replace="R=np.array([self.cameras[i][1].T for i in self.order]),",
+        phrase="you returned R^T (camera to world)",
+        mistake="the camera-to-world rotation R^T returned for R",
+    ),
+]
