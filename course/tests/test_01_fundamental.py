@@ -23,6 +23,37 @@ def estimate(x1, x2) -> np.ndarray:
     return as_array(fm.estimate_fundamental_matrix(x1, x2), "F", (3, 3))
 
 
+def hartley(x: np.ndarray) -> np.ndarray:
+    """The grader's own Hartley similarity T of points x (centroid 0, mean distance sqrt 2)."""
+    centroid = x.mean(axis=0)
+    s = np.sqrt(2.0) / np.linalg.norm(x - centroid, axis=1).mean()
+    return np.array([[s, 0.0, -s * centroid[0]], [0.0, s, -s * centroid[1]], [0.0, 0.0, 1.0]])
+
+
+def median_error_px(F: np.ndarray, problem) -> float:
+    """Median Sampson distance of the true (noise-free) matches under F, in pixels."""
+    return float(np.median(sampson_error_px(F, problem.x1_true, problem.x2_true)))
+
+
+def named_mistake(F: np.ndarray, problem, tolerance_px: float) -> str:
+    """': <the mistake>' when F is what a known mistake gives on ``problem``, else ''.
+
+    Each candidate is checked by undoing that one mistake and measuring the result
+    against the true matches, so that a hint names only what it can tell apart.
+    """
+    if median_error_px(F, problem) <= tolerance_px:
+        return ""
+    if median_error_px(F.T, problem) <= tolerance_px:
+        return ": you returned F^T; F must satisfy x2^T F x1 = 0 with x1 in image 1"
+    T1, T2 = hartley(problem.x1), hartley(problem.x2)
+    if median_error_px(T2.T @ F @ T1, problem) <= tolerance_px:
+        return (
+            ": this F holds for the Hartley-normalised points, so the normalisation is not "
+            "undone (F = T2^T F_n T1)"
+        )
+    return ""
+
+
 # --- normalize_points -----------------------------------------------------------------
 
 
@@ -38,10 +69,12 @@ def test_normalize_points_centroid_and_mean_distance():
     distances = np.linalg.norm(x_n, axis=1)
     if not np.isclose(distances.mean(), np.sqrt(2), rtol=1e-9):
         hint = ""
-        if np.isclose(np.sqrt((distances**2).mean()), np.sqrt(2), rtol=1e-9):
-            hint = " (you scaled the RMS distance; Hartley uses the mean distance)"
-        elif np.allclose(x_n.std(axis=0), 1.0, rtol=1e-9):
+        # Unit std on each axis makes the RMS distance exactly sqrt(2) too, so that case
+        # is told apart first.
+        if np.allclose(x_n.std(axis=0), 1.0, rtol=1e-9):
             hint = " (you scaled each axis to unit std; use one scale, the mean distance)"
+        elif np.isclose(np.sqrt((distances**2).mean()), np.sqrt(2), rtol=1e-9):
+            hint = " (you scaled the RMS distance; Hartley uses the mean distance)"
         raise GradingFailure(
             f"the mean distance of x_n from the origin is {distances.mean():.6f}, "
             f"expected sqrt(2) = 1.414214{hint}"
@@ -85,6 +118,7 @@ def test_estimate_exact_on_noise_free_matches(n_points):
             raise GradingFailure(
                 f"{n_points} noise-free matches (seed {seed}): F differs from the true F by "
                 f"{error:.2e} (after scaling both to unit norm, up to sign); expected < 1e-6"
+                + named_mistake(F, problem, 1e-4)
             )
 
 
@@ -131,9 +165,14 @@ def test_estimate_is_invariant_to_pixel_units():
     expected = np.linalg.inv(S).T @ F @ np.linalg.inv(S)
     error = matrix_distance_up_to_scale(F_moved, expected)
     if error > 1e-7:
+        # Transposing F or forgetting to undo T breaks this too; only when F itself is
+        # right (within the noise) is the lack of normalisation the one explanation left.
+        hint = named_mistake(F, problem, 0.5)
+        if not hint and median_error_px(F, problem) <= 0.5:
+            hint = ": missing Hartley normalisation? (the normalised DLT does not depend on units)"
         raise GradingFailure(
             "scaling and shifting all pixel coordinates changed the estimate "
-            f"(difference {error:.2e}): are the points Hartley-normalised before the DLT?"
+            f"(difference {error:.2e}, expected below 1e-7){hint}"
         )
 
 
@@ -148,7 +187,11 @@ def test_estimate_accuracy_on_noisy_matches():
         K = random_intrinsics(np.random.default_rng(seed))
         problem = two_view_problem(100, K=K, noise_px=1.0, seed=100 + seed)
         F = estimate(problem.x1, problem.x2)
-        errors.append(np.median(sampson_error_px(F, problem.x1_true, problem.x2_true)))
+        errors.append(median_error_px(F, problem))
+        # A transposed F or a normalisation not undone is far off on every problem.
+        hint = named_mistake(F, problem, 0.5)
+        if hint:
+            raise GradingFailure(f"with 1 px noise (seed {100 + seed}){hint}")
     if np.median(errors) > 0.5:
         raise GradingFailure(
             "with 1 px noise the true matches lie far from the estimated epipolar geometry "
@@ -193,9 +236,14 @@ def test_epipolar_lines_pass_through_the_matches():
         raise GradingFailure(f"lines should have a^2 + b^2 = 1, got a^2 + b^2 {describe(norms**2)}")
     distances = np.abs(np.sum(lines * to_homogeneous(problem.x2), axis=1))
     if distances.max() > 1e-6:
+        transposed = to_homogeneous(problem.x1) @ problem.F
+        transposed /= np.hypot(transposed[:, 0], transposed[:, 1])[:, None]
+        hint = ""
+        if np.allclose(np.abs(lines), np.abs(transposed), atol=1e-9):
+            hint = ": you computed F^T x1; the line of x1 in image 2 is F x1"
         raise GradingFailure(
-            f"the matches x2 are {describe(distances)} px from their lines, expected 0: "
-            "the line of x1 in image 2 is F x1 (not F^T x1)"
+            f"the matches x2 are {describe(distances)} px from their lines, expected 0 "
+            f"(a line l = F x1 holds every x2 with x2^T l = 0){hint}"
         )
 
 

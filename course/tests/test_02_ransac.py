@@ -115,10 +115,19 @@ def test_F_is_refit_on_all_inliers():
 
 @points(1)
 def test_same_rng_same_result():
-    problem = two_view_problem(100, noise_px=1.0, outlier_fraction=0.3, seed=50)
-    F_a, in_a = run(problem, rng=np.random.default_rng(7))
-    F_b, in_b = run(problem, rng=np.random.default_rng(7))
-    if not (np.array_equal(in_a, in_b) and np.allclose(F_a, F_b)):
+    # Few samples at 50% outliers: the result depends on which samples are drawn, so two
+    # runs agree only when both draw them from the rng they were given.
+    problem = two_view_problem(100, noise_px=1.0, outlier_fraction=0.5, seed=50)
+    outcomes = []
+    for _ in range(2):
+        try:
+            outcomes.append(run(problem, rng=np.random.default_rng(7), max_iters=3))
+        except ValueError as error:  # no 8 inliers in 3 samples: the same both times?
+            outcomes.append((None, str(error)))
+    (F_a, in_a), (F_b, in_b) = outcomes
+    if F_a is None and F_b is None and in_a == in_b:
+        raise GradingFailure(f"3 samples with rng=default_rng(7) raised ValueError: {in_a}")
+    if F_a is None or F_b is None or not (np.array_equal(in_a, in_b) and np.allclose(F_a, F_b)):
         raise GradingFailure(
             "two runs with the same rng gave different results: draw samples with rng"
         )

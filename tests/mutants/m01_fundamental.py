@@ -38,10 +38,8 @@ MUTANTS = [
         module=1,
         file=FILE,
         function="normalize_points",
-        find=(
-            '    x = check_array(x, "x", (None, 2), min_rows=1)\n    centroid = x.mean(axis=0)\n'
-        ),
-        replace="    centroid = x.mean(axis=0)\n",
+        find="    return s * (x - centroid), T\n",
+        replace="    x -= centroid\n    x *= s\n    return x, T\n",
         phrase="normalize_points (course/sfm/fundamental.py) modified its argument x in place",
         mistake="normalising the caller's array in place",
     ),

@@ -12,6 +12,12 @@ MUTANTS = [
         function="get_inliers_ransac",
         find="            best, best_cost = distances <= threshold, cost\n",
         replace="            best, best_cost = distances**2 <= threshold, cost\n",
+        also=(
+            (
+                "        inliers = sampson_distance(F, x1, x2) <= threshold\n",
+                "        inliers = sampson_distance(F, x1, x2) ** 2 <= threshold\n",
+            ),
+        ),
         phrase="the squared distance?",
         mistake="the threshold compared with the squared Sampson distance",
     ),
