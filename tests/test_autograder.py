@@ -220,3 +220,40 @@ def test_course_grade_runs_the_autograder():
     )
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     assert re.search(r"^total\s+\S+\s+\S+\s+\(100%\)$", done.stdout, re.M), done.stdout[-2000:]
+
+
+def test_without_the_reference_a_failure_in_an_earlier_module_is_named(project_copy):
+    # A student release: no solutions/, module 1 not written yet, module 2 written.
+    _use_reference(project_copy, "ransac")
+    shutil.rmtree(project_copy / "solutions")
+    run = grade(project_copy, "-k", "test_02")
+    # Its bad-input test passes: RANSAC checks its own arguments before calling module 1.
+    module2 = [t for t in run.tests("Module 2") if t["status"] == "failed"]
+    assert len(module2) >= 5, run.tests("Module 2")
+    for test in module2:
+        assert test["output"].startswith("failed in `estimate_fundamental_matrix`, module 1: ")
+        assert "fix that first" in test["output"] and "solutions" not in test["output"], test
+
+
+def test_without_the_reference_a_broken_file_fails_only_its_dependents(project_copy):
+    _use_reference(project_copy, "ransac")
+    _use_reference(project_copy, "essential")
+    shutil.rmtree(project_copy / "solutions")
+    (project_copy / "course/sfm/fundamental.py").write_text("def broken(:\n    pass\n")
+    run = grade(project_copy, "-k", "test_01 or test_02 or test_03")
+    for test in run.tests("Module 2"):
+        assert test["output"].startswith(
+            "course/sfm/ransac.py cannot be graded until course/sfm/fundamental.py (module 1) "
+            "imports: SyntaxError"
+        ), test
+    # Module 3 imports no other exercise: it is graded as usual.
+    assert all(t["status"] == "passed" for t in run.tests("Module 3")), run.tests("Module 3")
+    assert "ModuleNotFoundError" not in run.output and "--solutions" not in run.output
+
+
+def test_with_the_reference_each_module_measures_its_own_code(project_copy):
+    # Module 1 not written: module 2 is graded with the reference 8-point algorithm.
+    _use_reference(project_copy, "ransac")
+    run = grade(project_copy, "-k", "test_01 or test_02")
+    assert all(t["status"] == "failed" for t in run.tests("Module 1"))
+    assert all(t["status"] == "passed" for t in run.tests("Module 2")), run.tests("Module 2")
