@@ -18,6 +18,8 @@ essential = exercise("sfm.essential")
 points = pytest.mark.points
 
 SEEDS = (0, 1, 2, 3)
+# W rotates by 90 degrees about z (H&Z 9.13): the rotations are U W V^T and U W^T V^T.
+W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 def relative_pose(problem) -> tuple[np.ndarray, np.ndarray]:
@@ -113,6 +115,7 @@ def test_E_from_the_true_F_is_the_true_E():
 
 @points(2)
 def test_E_has_singular_values_1_1_0():
+    cases = []
     for seed in SEEDS[:2]:
         problem = two_view_problem(20, seed=seed)
         for label, F in (
@@ -120,18 +123,30 @@ def test_E_has_singular_values_1_1_0():
             ("a noisy F of rank 3", noisy(problem.F, seed)),
         ):
             s = np.linalg.svd(compute_E(F, problem.K1), compute_uv=False)
-            if np.allclose(s, [1.0, 1.0, 0.0], atol=1e-9):
-                continue
-            if s[2] > 1e-9 * s[0]:
-                hint = "E has rank 3: set its smallest singular value to 0"
-            elif abs(s[0] - s[1]) > 1e-9 * s[0]:
-                hint = "only the rank was fixed: an essential matrix has two EQUAL singular values"
-            else:
-                hint = "the two non-zero singular values should be exactly 1 (diag(1, 1, 0))"
-            raise GradingFailure(
-                f"seed {seed}, {label}: E has singular values ({s[0]:.6g}, {s[1]:.6g}, "
-                f"{s[2]:.3g}), expected (1, 1, 0): {hint}"
-            )
+            if not np.allclose(s, [1.0, 1.0, 0.0], atol=1e-9):
+                cases.append((seed, label, s))
+    if not cases:
+        return
+    # The most telling case first: a rank-3 E (only a noisy F shows it), then two unequal
+    # singular values, then the right shape at the wrong scale.
+    rank_3 = [case for case in cases if case[2][2] > 1e-9 * case[2][0]]
+    unequal = [case for case in cases if abs(case[2][0] - case[2][1]) > 1e-9 * case[2][0]]
+    if rank_3:
+        (seed, label, s), hint = rank_3[0], "E has rank 3: set its smallest singular value to 0"
+    elif unequal:
+        (seed, label, s), hint = (
+            unequal[0],
+            "only the rank was fixed: an essential matrix has two EQUAL singular values",
+        )
+    else:
+        (seed, label, s), hint = (
+            cases[0],
+            "the two non-zero singular values should be exactly 1 (diag(1, 1, 0))",
+        )
+    raise GradingFailure(
+        f"seed {seed}, {label}: E has singular values ({s[0]:.6g}, {s[1]:.6g}, "
+        f"{s[2]:.3g}), expected (1, 1, 0): {hint}"
+    )
 
 
 @points(1)
@@ -142,11 +157,15 @@ def test_E_is_the_closest_essential_matrix():
     K = problem.K1
     F = noisy(problem.F, 5, level=0.05)
     expected = essential_part(K.T @ F @ K)
-    error = matrix_distance_up_to_scale(compute_E(F, K), expected)
+    E = compute_E(F, K)
+    error = matrix_distance_up_to_scale(E, expected)
     if error > 1e-8:
+        hint = ""
+        if matrix_distance_up_to_scale(E, essential_part(F)) < 1e-8:
+            hint = ": these are the singular vectors of F; take those of K^T F K"
         raise GradingFailure(
             f"for a noisy F, E differs from U diag(1, 1, 0) V^T (U S V^T the SVD of K^T F K) "
-            f"by {error:.2e}: take the singular vectors of K^T F K itself, not of F"
+            f"by {error:.2e} (both scaled to unit norm, up to sign){hint}"
         )
 
 
@@ -207,10 +226,20 @@ def test_the_true_pose_is_one_of_the_four():
                 "space of E), not the camera centre: C spans the right null space, E C = 0, so "
                 "C = +-V[:, 2]"
             )
+        # What U W V gives, U W V^T the grader's SVD of the same E (V^T transposed once more).
+        U, _, Vt = np.linalg.svd(true_essential(C, R))
+        with_V = [U @ Wk @ Vt.T for Wk in (W, W.T)]
         if any(np.linalg.norm(Rk + R) < 1e-6 for Rk in Rs):
             hint = "a candidate is -R, det = -1: where det(R) = -1, negate both R and C"
         elif any(np.linalg.norm(Rk.T - R) < 1e-6 for Rk in Rs):
             hint = "a candidate is R^T: R is world-to-camera, R = U W V^T or U W^T V^T"
+        elif any(
+            min(np.linalg.norm(Rk - M), np.linalg.norm(Rk + M)) < 1e-6 for Rk in Rs for M in with_V
+        ):
+            hint = (
+                "the rotations are U W V and U W^T V: numpy's svd returns V^T, so "
+                "R = U W V^T is U @ W @ Vt"
+            )
         elif any(np.linalg.norm(Rk - R) < 1e-6 for Rk in Rs):
             hint = "the true R is there but not with a centre along the true C = +-V[:, 2]"
         else:

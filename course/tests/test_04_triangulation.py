@@ -28,13 +28,42 @@ def triangulate(K, C1, R1, C2, R2, x1, x2) -> np.ndarray:
 
 def grader_triangulation(K, C1, R1, C2, R2, x1, x2) -> np.ndarray:
     """The grader's own DLT (H&Z sec. 12.2), to build the cases of disambiguate_camera_pose."""
+    return dlt(projection_matrix(K, C1, R1), projection_matrix(K, C2, R2), x1, x2)
+
+
+EQUATIONS = (
+    "u equation of view 1",
+    "v equation of view 1",
+    "u equation of view 2",
+    "v equation of view 2",
+)
+
+
+def dlt(P1, P2, x1, x2, drop: int | None = None, unit_rows: bool = True) -> np.ndarray:
+    """The DLT with the cameras P1, P2 (3, 4); ``drop`` leaves out one of the EQUATIONS.
+    With ``unit_rows`` each row of A is scaled to unit norm (it matters only where the
+    equations do not meet exactly, e.g. with wrong cameras)."""
     rows = []
-    for P, x in ((projection_matrix(K, C1, R1), x1), (projection_matrix(K, C2, R2), x2)):
+    for P, x in ((P1, x1), (P2, x2)):
         rows += [x[:, :1] * P[2] - P[0], x[:, 1:] * P[2] - P[1]]
+    if drop is not None:
+        del rows[drop]
     A = np.stack(rows, axis=1)
-    A /= np.linalg.norm(A, axis=2, keepdims=True)
+    if unit_rows:
+        A /= np.linalg.norm(A, axis=2, keepdims=True)
     X_h = np.linalg.svd(A)[2][:, -1]
     return X_h[:, :3] / X_h[:, 3:]
+
+
+def dropped_equation(X, K, C1, R1, C2, R2, x1, x2) -> str:
+    """', the v equation of view 2 is missing' (say) when X is the DLT without that
+    equation (three equations still meet exactly at a noise-free point), else ''."""
+    P1, P2 = projection_matrix(K, C1, R1), projection_matrix(K, C2, R2)
+    scale = np.linalg.norm(X - C1, axis=1).max()
+    for k, name in enumerate(EQUATIONS):
+        if np.linalg.norm(X - dlt(P1, P2, x1, x2, drop=k), axis=1).max() <= 1e-6 * scale:
+            return f": this is the DLT on three equations, the {name} is missing"
+    return ""
 
 
 def relative_scene(problem):
@@ -102,13 +131,23 @@ def test_exact_on_noise_free_matches():
         e2 = np.linalg.norm(project(p.K2, p.C2, p.R2, X) - p.x2, axis=1)
         X_h = np.hstack([p.X, np.ones((len(p.X), 1))])
         X_h /= np.linalg.norm(X_h, axis=1, keepdims=True)
+        # What P = K [R | C] gives (the centre taken for the translation t = -R C), with the
+        # rows of A as they come or scaled to unit norm: these rays do not meet exactly.
+        P1_t = p.K1 @ np.hstack([p.R1, p.C1[:, None]])
+        P2_t = p.K2 @ np.hstack([p.R2, p.C2[:, None]])
+        with_t = [dlt(P1_t, P2_t, p.x1, p.x2, unit_rows=unit) for unit in (True, False)]
+        reprojected = f"; they reproject {describe(e1)} px from x1 and {describe(e2)} px from x2"
         if np.allclose(np.abs(X), np.abs(X_h[:, :3]), atol=1e-6):
             hint = ": divide the homogeneous solution (a unit 4-vector) by its 4th coordinate"
+        elif any(np.linalg.norm(X - Y, axis=1).max() <= 1e-6 * scale for Y in with_t):
+            hint = (
+                f"{reprojected}: these are the points of P = K [R | C], with the centre C taken "
+                "for the translation; P = K R [I | -C] (the translation is t = -R C)"
+            )
         else:
             hint = (
-                f"; they reproject {describe(e1)} px from x1 and {describe(e2)} px from x2: "
-                "each view gives u p3.X - p1.X = 0 and v p3.X - p2.X = 0 with P = K R [I | -C] "
-                "(C is the centre: the translation is t = -R C)"
+                f"{reprojected}: each view gives u p3.X - p1.X = 0 and v p3.X - p2.X = 0 with "
+                "P = K R [I | -C]"
             )
         raise GradingFailure(
             f"seed {seed}: 100 noise-free matches triangulate {describe(error)} (relative to the "
@@ -139,10 +178,11 @@ def test_accuracy_on_noisy_matches():
     # mean of chi-square(3) has a standard deviation of sqrt(6 / 450) = 0.12, so we allow
     # 3.5, 4 standard deviations above 3; dropping one of the four equations gives about 4.
     sigma = 1.0
-    scores = []
+    scores, hint = [], ""
     for seed in range(3):
         p = two_view_problem(150, noise_px=sigma, seed=200 + seed)
         X = triangulate(p.K1, p.C1, p.R1, p.C2, p.R2, p.x1, p.x2)
+        hint = hint or dropped_equation(X, p.K1, p.C1, p.R1, p.C2, p.R2, p.x1, p.x2)
         J = np.concatenate(
             [
                 projection_jacobian(p.K1, p.C1, p.R1, p.X),
@@ -158,7 +198,7 @@ def test_accuracy_on_noisy_matches():
         raise GradingFailure(
             f"with {sigma} px noise the points are too far from the truth: the mean "
             f"normalised squared error e^T (J^T J / sigma^2) e is {mean:.3g}, expected about 3 "
-            "(the optimum) and below 3.5: are all four equations (u and v in both views) used?"
+            f"(the optimum) and below 3.5{hint}"
         )
 
 
@@ -184,9 +224,10 @@ def test_points_behind_the_cameras_are_not_moved_in_front():
         if error <= 1e-6:
             continue
         if np.allclose(X, X_true, rtol=1e-5, atol=1e-5):
-            hint = ": it returned +X, in front; the sign of the homogeneous X must be kept"
-        elif np.all(X[:, 2] > 0):
-            hint = ": every point came back in front of camera 1; do not flip or clip them"
+            hint = (
+                ": it returned +X, in front of both cameras; a point behind a camera must be "
+                "returned where it is, not flipped"
+            )
         else:
             hint = ""
         raise GradingFailure(
@@ -203,10 +244,11 @@ def test_both_views_play_the_same_role():
     scale = np.linalg.norm(p.X - p.C1, axis=1).max()
     difference = np.linalg.norm(X - X_swapped, axis=1).max() / scale
     if difference > 1e-6:
+        hint = dropped_equation(X, p.K1, p.C1, p.R1, p.C2, p.R2, p.x1, p.x2)
         raise GradingFailure(
             f"swapping the two cameras (and x1, x2) moved the noisy points by up to "
-            f"{difference:.2e} of the scene's distance: treat both views alike (two equations "
-            "each, rows scaled alike)"
+            f"{difference:.2e} of the scene's distance: both views must play the same role"
+            f"{hint}"
         )
 
 
@@ -227,6 +269,14 @@ def test_linear_triangulation_bad_input():
     expect_value_error(f, singular, C1, R1, C2, R2, x1, x2, case="a K with last row 0")
     expect_value_error(f, K, C1, R1, C1.copy(), R2, x1, x2, case="C1 = C2 (no baseline)")
     expect_value_error(f, K, C1, R1, C2, R2, x1[:0], x2[:0], case="no matches")
+    # Match 3 moved to the images of one direction d: its rays are parallel (X at infinity).
+    d = p.X[3] - C1
+    at_infinity1, at_infinity2 = x1.copy(), x2.copy()
+    at_infinity1[3] = (K @ R1 @ d)[:2] / (K @ R1 @ d)[2]
+    at_infinity2[3] = (K @ R2 @ d)[:2] / (K @ R2 @ d)[2]
+    expect_value_error(
+        f, K, C1, R1, C2, R2, at_infinity1, at_infinity2, case="a match with parallel rays"
+    )
 
 
 # --- disambiguate_camera_pose -------------------------------------------------------------
