@@ -7,6 +7,8 @@ The linear starts are computed here (a private DLT), never with the student's mo
 and errors are measured with the grader's own projection.
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
@@ -49,29 +51,106 @@ def refine(problem, X0, x1=None, x2=None) -> np.ndarray:
     return as_array(X, "X", (len(X0), 3))
 
 
+def subset(problem, index):
+    """The problem restricted to the points ``index``."""
+    return replace(
+        problem,
+        X=problem.X[index],
+        x1=problem.x1[index],
+        x2=problem.x2[index],
+        x1_true=problem.x1_true[index],
+        x2_true=problem.x2_true[index],
+        is_outlier=problem.is_outlier[index],
+    )
+
+
+def first_step_uphill(problem, X0) -> bool:
+    """Whether one iteration (max_iters=1) from X0 moves most of the points it moves in a
+    direction that raises their error: the grader's central difference of its own
+    reprojection error along the step."""
+    p = problem
+    X1 = nt.nonlinear_triangulation(p.K1, p.C1, p.R1, p.C2, p.R2, p.x1, p.x2, X0, max_iters=1)
+    d = as_array(X1, "X", X0.shape) - X0
+    moved = np.all(np.isfinite(d), axis=1) & np.any(d != 0, axis=1)
+    if not moved.any():
+        return False
+    u = d[moved] / np.linalg.norm(d[moved], axis=1, keepdims=True)
+    h = 1e-6 * np.linalg.norm(X0[moved] - problem.C1, axis=1, keepdims=True)
+    part = subset(problem, moved)
+    slope = sum(view_errors(part, X0[moved] + h * u)) - sum(view_errors(part, X0[moved] - h * u))
+    return bool(np.mean(slope > 0) >= 0.9)
+
+
 def diagnose(problem, X0, X) -> str:
-    """A hint at the likely mistake when X is not the true point."""
+    """What the grader can tell about X, the student's refinement of X0 (not the true
+    point): each hint is given only when the grader sees its symptom."""
     e1, e2 = view_errors(problem, X)
     s1, s2 = view_errors(problem, X0)
-    if np.allclose(X, X0):
+    if np.allclose(X, X0, rtol=1e-12, atol=0.0):
         return (
-            "X is X0 unchanged: no step was taken (a Jacobian of the wrong sign makes every "
-            "step go uphill, so none is accepted; the step is -(J^T J)^-1 J^T r with "
-            "r = projection - observation)"
+            "X is X0 unchanged: no step was taken. The step -(J^T J + lambda D)^-1 J^T r, "
+            "with r = projection - observation and J = dr/dX, lowers the error; with a sign "
+            "error in J or r every step goes uphill and none is accepted"
         )
-    if np.median(e1) < 1e-6 * np.median(s1) and np.median(e2) > 1e-2 * np.median(s2):
-        return "view 1 is fitted exactly but view 2 is not: minimise the error in both views"
-    if np.median(e2) < 1e-6 * np.median(s2) and np.median(e1) > 1e-2 * np.median(s1):
-        return "view 2 is fitted exactly but view 1 is not: minimise the error in both views"
-    if np.median(e1 + e2) > np.median(s1 + s2):
-        return "the reprojection error went up: check the sign of the Jacobian"
-    return "not converged: iterate until the step is negligible, not a fixed 1 or 2 steps"
+    for fitted, other, (a, b) in ((e1, e2, (1, 2)), (e2, e1, (2, 1))):
+        exact = np.median(fitted) <= 1e-6 * min(np.median(other), np.median(s1 + s2))
+        if exact:
+            return (
+                f"view {a} is fitted exactly but view {b} is not: minimise the error in both views"
+            )
+    finite = np.all(np.isfinite(X), axis=1)
+    worse = ~finite | (e1 + e2 > (s1 + s2) * (1 + 1e-9) + 1e-12)
+    if worse.any() and first_step_uphill(problem, X0):
+        return (
+            "its first step (max_iters=1) moves the points uphill from X0, along +J^T r: "
+            "check the signs of J and r, with r = projection - observation and J = dr/dX"
+        )
+    if worse.any():
+        return (
+            f"{worse.sum()} of {len(X)} points end with a larger reprojection error than they "
+            "started with: accept a step only for the points whose error it lowers"
+        )
+    again = as_array(
+        nt.nonlinear_triangulation(
+            problem.K1, problem.C1, problem.R1, problem.C2, problem.R2, problem.x1, problem.x2, X
+        ),
+        "X",
+        X.shape,
+    )
+    moved = np.linalg.norm(again - X, axis=1) / np.linalg.norm(X - problem.C1, axis=1)
+    if moved.max() > 1e-6:
+        return (
+            "not converged: a second call, started from the X it returned, moves the points by "
+            f"up to {moved.max():.2e} of their depth (error {np.sum(e1 + e2):.8g} -> "
+            f"{np.sum(sum(view_errors(problem, again))):.8g} px^2): iterate until the step is "
+            "negligible"
+        )
+    return "X is not the point of least squared reprojection error in both views"
+
+
+def relative_error(problem, X) -> np.ndarray:
+    """Distance (N,) of X from the true points, relative to their distance from camera 1."""
+    scale = np.linalg.norm(problem.X - problem.C1, axis=1)
+    return np.linalg.norm(X - problem.X, axis=1) / scale
+
+
+def held_back(problem, X0, X, failed) -> str:
+    """The hint for points of a batch (noise-free) that missed the truth: when each of
+    them, refined alone, reaches it, the others held it back; else what diagnose sees."""
+    index = np.flatnonzero(failed)[:20]
+    alone = np.array([refine(subset(problem, [i]), X0[[i]])[0] for i in index])
+    if relative_error(subset(problem, index), alone).max() <= 1e-6:
+        return (
+            "refined alone, each of these points reaches the truth, so the others hold it back: "
+            "damp and accept the steps point by point (Levenberg-Marquardt with a lambda per "
+            "point)"
+        )
+    return diagnose(subset(problem, failed), X0[failed], X[failed])
 
 
 def check_exact(problem, X0, case: str) -> None:
     X = refine(problem, X0)
-    scale = np.linalg.norm(problem.X - problem.C1, axis=1)
-    error = np.linalg.norm(X - problem.X, axis=1) / scale
+    error = relative_error(problem, X)
     if not error.max() <= 1e-6:
         raise GradingFailure(
             f"{case}: X is off the true points by {describe(error)} (relative to their "
@@ -135,9 +214,8 @@ def test_never_raises_a_points_error():
         if worse.any():
             i = np.flatnonzero(worse)[0]
             raise GradingFailure(
-                f"from {case}, {worse.sum()} of 300 points end with a larger reprojection "
-                f"error than they started with (e.g. {before[i]:.4g} -> {after[i]:.4g} px^2): "
-                "accept a step only for the points whose error it lowers (per-point damping)"
+                f"from {case}, the reprojection error of point {i} went from {before[i]:.4g} "
+                f"to {after[i]:.4g} px^2: {diagnose(problem, X0, X)}"
             )
         if not np.sum(after) < np.sum(before):
             raise GradingFailure(
@@ -172,7 +250,7 @@ def test_reaches_the_least_squares_optimum():
             raise GradingFailure(
                 f"point {i} (1 px noise): reprojection error {cost[i]:.8g} px^2 at X, but the "
                 f"least-squares optimum is {optimum:.8g} px^2, {distance:.2e} of the depth "
-                "away: minimise the sum of squared pixel errors in both views, to convergence"
+                f"away: {diagnose(problem, X0, X)}"
             )
 
 
@@ -188,14 +266,13 @@ def test_far_starts_do_not_hold_back_the_others():
     far = np.arange(100) % 2 == 0
     X0[far] = problem.C1 + (X0[far] - problem.C1) * rng.uniform(3.0, 30.0, (50, 1))
     X = refine(problem, X0)
-    error = np.linalg.norm(X - problem.X, axis=1) / np.linalg.norm(problem.X - problem.C1, axis=1)
+    error = relative_error(problem, X)
     if not np.all(np.isfinite(error)) or error.max() > 1e-6:
         raise GradingFailure(
             "noise-free pixels, 50 starts near the truth and 50 far along the ray of camera 1: "
             f"the far points are off the truth by {describe(error[far])}, the near ones by "
-            f"{describe(error[~far])} (relative, expected <= 1e-6): damp and accept the steps "
-            "point by point (Levenberg-Marquardt with a lambda per point), so that no point "
-            "holds back the others"
+            f"{describe(error[~far])} (relative, expected <= 1e-6): "
+            f"{held_back(problem, X0, X, error > 1e-6)}"
         )
 
 
@@ -215,16 +292,18 @@ def test_a_start_behind_a_camera_is_refined_not_rejected():
             f"nonlinear_triangulation raised {type(error).__name__} ({error}) for starts behind "
             "camera 1; refine them like the others and leave the cheirality test to the caller"
         ) from None
-    if not np.all(np.isfinite(X)):
-        raise GradingFailure("starts behind camera 1 gave NaN or infinite points")
     before, after = (sum(view_errors(problem, Y)) for Y in (X0, X))
-    if np.any(after[behind] > before[behind] * (1 + 1e-9) + 1e-12):
-        raise GradingFailure("the error of a start behind camera 1 went up")
-    error = np.linalg.norm(X[~behind] - problem.X[~behind], axis=1)
-    if error.max() > 1e-6 * 6.0:
+    if not np.all(after[behind] <= before[behind] * (1 + 1e-9) + 1e-12):
+        raise GradingFailure(
+            "the 3 starts behind camera 1 end with NaN or a larger reprojection error: "
+            f"{diagnose(subset(problem, behind), X0[behind], X[behind])}"
+        )
+    error = relative_error(problem, X)
+    if not np.all(error[~behind] <= 1e-6):
         raise GradingFailure(
             "with 3 starts behind camera 1 in the batch, the other 17 (noise-free) points are "
-            f"off the truth by {describe(error)}: one bad point must not hold the others back"
+            f"off the truth by {describe(error[~behind])} (relative, expected <= 1e-6): "
+            f"{held_back(problem, X0, X, ~behind & (error > 1e-6))}"
         )
 
 
