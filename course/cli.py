@@ -3,6 +3,9 @@
 Every subcommand runs the student's code in ``course/`` unless ``--solutions`` is given
 or ``COURSE_IMPL=solutions`` is set, and exits non-zero with a one-line reason on bad
 input.
+
+Where the reference is absent (a student release), ``--solutions`` and the instructor's
+commands (release, gradescope, grade-batch) are not offered.
 """
 
 from __future__ import annotations
@@ -14,8 +17,14 @@ from pathlib import Path
 
 from . import impl
 
+# The reference is here: the instructor's tree, not a student release.
+REFERENCE = impl.has_reference()
+
 
 def _common(parser: argparse.ArgumentParser) -> None:
+    if not REFERENCE:  # a release: nothing to switch to
+        parser.set_defaults(solutions=False)
+        return
     parser.add_argument(
         "--solutions",
         action="store_true",
@@ -34,8 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="render every figure and figures/REPORT.md on the bundled data",
         description=(
             "Render the figures of every module (1 to 8) on the bundled synthetic building "
-            "with the student's code in course/ (or, with --solutions, the reference in "
-            "solutions/), and write them as OUT/NN_*.png with OUT/REPORT.md (the tables, "
+            "with the student's code in course/"
+            + (" (or, with --solutions, the reference in solutions/)" if REFERENCE else "")
+            + ", and write them as OUT/NN_*.png with OUT/REPORT.md (the tables, "
             "with links to the figures) and OUT/index.html (the same, figures shown). With "
             "the student's code, a module that is not implemented yet (or that fails) gets a "
             "one-line section in the report saying why, and the other modules still render; "
@@ -54,8 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
         "grade",
         help="run the autograder (pytest course/) and print the score table",
         description=(
-            "Run the autograder, pytest on course/ (the student's code, or with --solutions "
-            "the reference), and print the score of every module in a table at the end; "
+            "Run the autograder, pytest on course/ (the student's code"
+            + (", or with --solutions the reference" if REFERENCE else "")
+            + "), and print the score of every module in a table at the end; "
             "with --gradescope PATH, also write Gradescope's results.json. Other options are "
             "passed on to pytest, e.g. 'course grade -k ransac' or 'course grade -x'. The "
             "exit status is pytest's."
@@ -75,8 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
             "Regenerate the bundled synthetic datasets from their generators in "
             "data_synthetic/: OUT/building/ with its images 1.png ... 5.png, calibration.txt, "
             "matching1.txt ... matching4.txt and ground_truth.json. The data are the same "
-            "whichever implementation is chosen (no exercise code runs): there is no "
-            "--solutions. The generators' seeds are fixed."
+            "whichever implementation is chosen (no exercise code runs)"
+            + (": there is no --solutions" if REFERENCE else "")
+            + ". The generators' seeds are fixed."
         ),
     )
     data.add_argument(
@@ -108,7 +120,82 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sfm.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     _common(sfm)
+    if REFERENCE:
+        _instructor_commands(commands)
     return parser
+
+
+def _instructor_commands(commands) -> None:
+    """release, gradescope and grade-batch: they need the reference, absent in a release."""
+    release = commands.add_parser(
+        "release",
+        help="write the repository a student receives (no solutions)",
+        description=(
+            "Write into OUT the repository a student receives: course/ with the stubs, the "
+            "provided code and the autograder's tests (without the instructor-only "
+            "modules), the notebooks with their outputs cleared, data_synthetic/, and a "
+            "pyproject.toml, Makefile, .gitignore and README.md for students. No "
+            "solutions/, tests/ or bench/, and no solution text. OUT must be empty or new "
+            "(--force empties it first); the stubs must be current."
+        ),
+    )
+    release.add_argument("--out", type=Path, required=True, help="the folder to write")
+    release.add_argument("--force", action="store_true", help="empty a non-empty OUT first")
+    release.set_defaults(solutions=False)
+
+    gradescope = commands.add_parser(
+        "gradescope",
+        help="build Gradescope's autograder zip (hidden cases, the reference standing in)",
+        description=(
+            "Build Gradescope's autograder zip: setup.sh (python, a venv, torch, the "
+            "package), run_autograder (grades only the exercise files found in the "
+            "submission, in a fresh copy of the source tree, and writes results.json), the "
+            "grader and its tests, and solutions/ (the reference that stands in for a "
+            "broken or missing earlier file). The hidden cases' COURSE_CASE_SEED is drawn "
+            "now unless --case-seed is given; the reference is graded with it first and "
+            "must score 100%."
+        ),
+    )
+    gradescope.add_argument(
+        "--out", type=Path, default=Path("autograder.zip"), help="the zip (default: %(default)s)"
+    )
+    gradescope.add_argument(
+        "--case-seed", type=int, default=None, help="the hidden cases' seed (default: drawn)"
+    )
+    gradescope.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
+    gradescope.set_defaults(solutions=False)
+
+    batch = commands.add_parser(
+        "grade-batch",
+        help="grade a folder of submissions, each in isolation, into a CSV",
+        description=(
+            "Grade every entry of SUBMISSIONS (a folder or a .zip per student, named after "
+            "the student), each in a fresh copy of the source tree with only its exercise "
+            "files put in and the reference standing in for a broken earlier file, JOBS at "
+            "a time, and write one row per submission to OUT: name, the points of every "
+            "module, total, possible, status (graded, or error: reason) and seconds."
+        ),
+    )
+    batch.add_argument("submissions", type=Path, metavar="SUBMISSIONS", help="the folder")
+    batch.add_argument("--out", type=Path, required=True, help="the CSV file to write")
+    batch.add_argument(
+        "--jobs", type=int, default=None, help="submissions graded at once (default: CPUs, <= 8)"
+    )
+    batch.add_argument(
+        "--timeout",
+        type=float,
+        default=600.0,
+        help="seconds one submission may take (default: %(default)s)",
+    )
+    batch.add_argument(
+        "--case-seed",
+        type=int,
+        default=None,
+        help="COURSE_CASE_SEED for hidden cases (default: the environment's, else the "
+        "visible cases)",
+    )
+    batch.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
+    batch.set_defaults(solutions=False)
 
 
 def _grade(args: argparse.Namespace, extra: list[str]) -> int:
@@ -118,6 +205,56 @@ def _grade(args: argparse.Namespace, extra: list[str]) -> int:
     if args.gradescope:
         command += ["--gradescope", str(Path(args.gradescope).resolve())]
     return subprocess.call(command + extra, cwd=impl.ROOT)
+
+
+def _release(args: argparse.Namespace) -> int:
+    from .provided.release import ReleaseError, write_release
+
+    try:
+        out = write_release(args.out, force=args.force)
+    except ReleaseError as error:
+        raise ValueError(str(error)) from None
+    print(f"wrote the student release to {out}/")
+    return 0
+
+
+def _output_file(path: Path, force: bool) -> None:
+    """Refuse an output file that exists (unless ``force``) or whose folder does not."""
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder")
+    if path.exists() and not force:
+        raise ValueError(f"{path} exists (--force overwrites it)")
+    if not path.parent.is_dir():
+        raise ValueError(f"{path.parent}/ does not exist")
+
+
+def _gradescope(args: argparse.Namespace) -> int:
+    from .provided.gradescope import GradescopeError, build_autograder
+
+    _output_file(args.out, args.force)
+    try:
+        seed = build_autograder(args.out, case_seed=args.case_seed)
+    except GradescopeError as error:
+        raise ValueError(str(error)) from None
+    print(f"wrote {args.out} (hidden cases: COURSE_CASE_SEED={seed}, in its run_autograder)")
+    return 0
+
+
+def _grade_batch(args: argparse.Namespace) -> int:
+    from .provided.grade_batch import BatchError, grade_batch
+
+    if not args.submissions.is_dir():
+        raise ValueError(f"{args.submissions}/ is not a folder")
+    _output_file(args.out, args.force)
+    if args.jobs is not None and args.jobs < 1:
+        raise ValueError(f"--jobs must be at least 1, got {args.jobs}")
+    if args.timeout <= 0:
+        raise ValueError(f"--timeout must be positive, got {args.timeout:g}")
+    try:
+        grade_batch(args.submissions, args.out, args.jobs, args.timeout, case_seed=args.case_seed)
+    except BatchError as error:
+        raise ValueError(str(error)) from None
+    return 0
 
 
 def _figures(args: argparse.Namespace) -> int:
@@ -306,18 +443,28 @@ def main(argv: list[str] | None = None) -> int:
     if args.solutions:
         impl.use_solutions()
     try:
-        impl.implementation()
+        if impl.implementation() == "solutions" and not REFERENCE:
+            raise ValueError(
+                f"{impl.ENV_VAR}=solutions: there is no reference here; unset it to run "
+                "your code in course/"
+            )
         if args.command == "grade":
             return _grade(args, extra)
         if args.command == "figures":
             return _figures(args)
         if args.command == "sfm":
             return _sfm(args)
+        if args.command == "release":
+            return _release(args)
+        if args.command == "gradescope":
+            return _gradescope(args)
+        if args.command == "grade-batch":
+            return _grade_batch(args)
         return _data(args)
     except NotImplementedError as error:
         hint = (
             " (or run with --solutions for the reference)"
-            if impl.implementation() == "course"
+            if impl.implementation() == "course" and REFERENCE
             else ""
         )
         print(f"course {args.command}: {error}{hint}", file=sys.stderr)

@@ -11,11 +11,13 @@ from course import grader, impl
 
 def pytest_addoption(parser: pytest.Parser) -> None:
     group = parser.getgroup("course autograder")
-    group.addoption(
-        "--solutions",
-        action="store_true",
-        help="grade the reference solutions/ instead of course/ (same as COURSE_IMPL=solutions)",
-    )
+    if impl.has_reference():  # a student release has no reference, and no such option
+        group.addoption(
+            "--solutions",
+            action="store_true",
+            help="grade the reference solutions/ instead of course/ (same as "
+            "COURSE_IMPL=solutions)",
+        )
     group.addoption("--gradescope", metavar="PATH", help="also write Gradescope's results.json")
     group.addoption(
         "--test-timeout",
@@ -26,6 +28,11 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    if config.getoption("--solutions"):
+    if impl.has_reference() and config.getoption("--solutions"):
         impl.use_solutions()
+    if impl.implementation() == "solutions" and not impl.has_reference():
+        raise pytest.UsageError(
+            f"{impl.ENV_VAR}=solutions: there is no reference here; unset it to grade your "
+            "code in course/"
+        )
     config.pluginmanager.register(grader.AutograderPlugin(config), "course-autograder")

@@ -225,7 +225,7 @@ def student_pyproject(text: str) -> str:
     lines = [
         line
         for line in text.splitlines()
-        if not (line.lstrip().startswith("#") and "solutions" in line)
+        if not (line.lstrip().startswith("#") and re.search(r"solutions|tests/|bench", line))
     ]
     return "\n".join(lines) + "\n"
 
