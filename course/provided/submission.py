@@ -237,8 +237,8 @@ def grade_submission(
     if problem:
         return failed_results(problem, _tail(output))
     if found.files:
-        taken = "graded from the submission: " + ", ".join(
-            f"{target} ({path.relative_to(submission).as_posix()})"
+        taken = "files graded from the submission:" + "".join(
+            f"\n  {target} <- {path.relative_to(submission).as_posix()}"
             for target, path in found.files.items()
         )
     else:
