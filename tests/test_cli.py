@@ -116,3 +116,85 @@ def test_console_script_is_installed():
     script = os.path.join(os.path.dirname(sys.executable), "course")
     done = subprocess.run([script, "--help"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and "figures" in done.stdout and "grade" in done.stdout
+
+
+# --- grade-batch -------------------------------------------------------------------------
+
+
+def _submissions(folder):
+    """alice/: every reference file, bare; bob.zip: module 1 in the repository layout;
+    carol/: every reference file but fundamental.py with a syntax error; dave.zip: no zip."""
+    import zipfile
+
+    exercises = [p for p in (ROOT / "solutions/sfm").glob("*.py") if p.name != "__init__.py"]
+    (folder / "alice").mkdir(parents=True)
+    (folder / "carol" / "upload").mkdir(parents=True)
+    for path in exercises:
+        (folder / "alice" / path.name).write_text(path.read_text())
+        (folder / "carol" / "upload" / path.name).write_text(path.read_text())
+    broken = folder / "carol" / "upload" / "fundamental.py"
+    broken.write_text(broken.read_text() + "\ndef f(:\n")
+    with zipfile.ZipFile(folder / "bob.zip", "w") as archive:
+        archive.write(ROOT / "solutions/sfm/fundamental.py", "repo/course/sfm/fundamental.py")
+        archive.write(ROOT / "course/sfm/ransac.py", "repo/course/sfm/ransac.py")
+    (folder / "dave.zip").write_text("not a zip")
+
+
+def test_grade_batch_grades_each_submission_in_isolation(tmp_path):
+    import csv
+
+    _submissions(tmp_path / "in")
+    out = tmp_path / "grades.csv"
+    done = course("grade-batch", str(tmp_path / "in"), "--out", str(out), "--jobs", "2")
+    assert done.returncode == 0, done.stderr[-3000:]
+    rows = {row["name"]: row for row in csv.DictReader(out.open())}
+    assert list(rows) == ["alice", "bob", "carol", "dave"]
+    header = next(csv.reader(out.open()))
+    modules = header[1:-4]
+    assert header[0] == "name" and header[-4:] == ["total", "possible", "status", "seconds"]
+    assert modules[0] == "Module 1: fundamental matrix" and len(modules) == 8
+    alice, bob, carol, dave = rows.values()
+    possible = float(alice["possible"])
+    assert alice["status"] == "graded" and float(alice["total"]) == possible > 100
+    assert bob["status"] == "graded" and float(bob["total"]) == float(bob[modules[0]]) > 0
+    assert all(float(bob[m]) == 0 for m in modules[1:])
+    assert carol["status"] == "graded" and float(carol[modules[0]]) == 0
+    assert float(carol["total"]) == possible - float(bob[modules[0]])
+    assert dave["status"].startswith("error: dave.zip is not a readable zip")
+    assert dave[modules[0]] == "" and float(dave["total"]) == 0
+    assert all(float(row["seconds"]) > 0 for row in (alice, bob, carol))
+    # One progress line per submission, then the summary.
+    for name in ("alice", "bob", "carol", "dave"):
+        assert f"{name}: " in done.stdout + done.stderr
+    assert "graded 4 submissions" in done.stdout and "(1 with errors)" in done.stdout
+
+
+def test_grade_batch_bad_input_is_a_one_line_error(tmp_path):
+    done = course("grade-batch", str(tmp_path / "missing"), "--out", str(tmp_path / "g.csv"))
+    assert done.returncode == 2
+    assert done.stderr.strip() == f"course grade-batch: {tmp_path / 'missing'}/ is not a folder"
+    (tmp_path / "empty").mkdir()
+    done = course("grade-batch", str(tmp_path / "empty"), "--out", str(tmp_path / "g.csv"))
+    assert done.returncode == 2 and "holds no submission" in done.stderr
+    (tmp_path / "g.csv").write_text("old\n")
+    done = course("grade-batch", str(tmp_path / "empty"), "--out", str(tmp_path / "g.csv"))
+    assert done.returncode == 2 and "exists (--force overwrites it)" in done.stderr
+    done = course("grade-batch", str(tmp_path), "--out", str(tmp_path / "x.csv"), "--jobs", "0")
+    assert done.returncode == 2 and "--jobs must be at least 1" in done.stderr
+    assert (tmp_path / "g.csv").read_text() == "old\n" and not (tmp_path / "x.csv").exists()
+
+
+@pytest.mark.parametrize(
+    "command, words",
+    [
+        ("release", ["No solutions/", "--force", "stubs"]),
+        ("gradescope", ["setup.sh", "run_autograder", "COURSE_CASE_SEED", "100%"]),
+        ("grade-batch", ["SUBMISSIONS", ".zip", "status", "--jobs"]),
+    ],
+)
+def test_the_instructor_commands_describe_themselves(command, words):
+    done = course(command, "--help")
+    assert done.returncode == 0, done.stderr
+    text = " ".join(done.stdout.split())
+    for word in words:
+        assert word in text, (command, word)

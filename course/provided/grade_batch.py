@@ -153,11 +153,11 @@ def grade_batch(
         for future in as_completed(futures):
             grade = future.result()
             grades[grade.name] = grade
-            outcome = "graded" if grade.status == "graded" else grade.status
-            bar.write(
-                f"{grade.name}: {grade.total:g} of {grade.possible:g} "
-                f"({outcome}, {grade.seconds:.1f} s)"
-            )
+            if grade.status == "graded":
+                line = f"{grade.name}: {grade.total:g} of {grade.possible:g}"
+            else:
+                line = f"{grade.name}: {grade.status}"
+            bar.write(f"{line} ({grade.seconds:.1f} s)")
             bar.update()
     ordered = [grades[name] for name, _ in submissions]
     write_csv(ordered, out)
