@@ -75,7 +75,7 @@ def mean_error(scene, Cs, Rs, X) -> float:
     return float(np.mean(np.linalg.norm(residuals(scene, Cs, Rs, X), axis=1)))
 
 
-def available_decrease(scene, Cs, Rs, X) -> tuple[float, float]:
+def available_decrease(scene, Cs, Rs, X) -> tuple[np.ndarray, float]:
     """How much the cost could still drop by moving one camera alone, or the points alone.
 
     The Gauss-Newton decrease ``1/2 g^T H^-1 g`` of each camera's 6 parameters (rotation
@@ -83,8 +83,9 @@ def available_decrease(scene, Cs, Rs, X) -> tuple[float, float]:
     the same for the points. The Jacobians are central differences: a residual depends on
     one camera and one point, so perturbing one parameter of every camera (or point) at
     once gives that column for all of them. At a minimum the gradient is zero in every
-    direction, whatever the gauge, so both sums are ~0; moving the points alone cannot gain
-    more than the whole problem's remaining decrease.
+    direction, whatever the gauge, so all are ~0; moving the points alone cannot gain
+    more than the whole problem's remaining decrease. Returns the decrease of each camera
+    (n_c,) and that of the points.
     """
     eps = 1e-6
     r = residuals(scene, Cs, Rs, X)
@@ -105,18 +106,99 @@ def available_decrease(scene, Cs, Rs, X) -> tuple[float, float]:
         J_point[:, :, a] = (residuals(scene, Cs, Rs, X + dX) - residuals(scene, Cs, Rs, X - dX)) / (
             2 * eps
         )
-    cameras = 0.0
+    cameras = np.zeros(len(Cs))
     for c in range(len(Cs)):
         here = scene.camera_idx == c
         J = J_cam[here].reshape(-1, 6)
         g = J.T @ r[here].ravel()
-        cameras += 0.5 * g @ np.linalg.solve(J.T @ J, g)
+        cameras[c] = 0.5 * g @ np.linalg.solve(J.T @ J, g)
     H = np.zeros((len(X), 3, 3))
     g = np.zeros((len(X), 3))
     np.add.at(H, scene.point_idx, J_point.transpose(0, 2, 1) @ J_point)
     np.add.at(g, scene.point_idx, np.einsum("oki,ok->oi", J_point, r))
     points_only = 0.5 * float(np.sum(g * np.linalg.solve(H, g[:, :, None])[:, :, 0]))
-    return float(cameras), points_only
+    return cameras, points_only
+
+
+def numeric_jacobians(K, Cs, Rs, X, camera_idx, point_idx):
+    """Central differences of the grader's projection: (O, 2, 6) for (omega, C), (O, 2, 3)."""
+    eps = 1e-6
+
+    def uv(Cs, Rs, X):
+        out = np.empty((len(camera_idx), 2))
+        for c in range(len(Cs)):
+            here = camera_idx == c
+            out[here] = project(K, Cs[c], Rs[c], X[point_idx[here]])
+        return out
+
+    J_cam = np.zeros((len(camera_idx), 2, 6))
+    J_point = np.zeros((len(camera_idx), 2, 3))
+    for a in range(3):
+        d = np.zeros(3)
+        d[a] = eps
+        turn = [Rotation.from_rotvec(sign * d).as_matrix() for sign in (1.0, -1.0)]
+        J_cam[:, :, a] = (uv(Cs, turn[0] @ Rs, X) - uv(Cs, turn[1] @ Rs, X)) / (2 * eps)
+        J_cam[:, :, 3 + a] = (uv(Cs + d, Rs, X) - uv(Cs - d, Rs, X)) / (2 * eps)
+        J_point[:, :, a] = (uv(Cs, Rs, X + d) - uv(Cs, Rs, X - d)) / (2 * eps)
+    return uv(Cs, Rs, X), J_cam, J_point
+
+
+_JACOBIAN_VERDICT: list = []
+
+
+def jacobian_hint() -> str:
+    """'; <what is wrong with the Jacobians>' for a failure message, or ''."""
+    try:
+        verdict = jacobian_problem()
+    except Exception:  # not written, or broken: its own test says so
+        return ""
+    return f"; {verdict}" if verdict else ""
+
+
+def jacobian_problem() -> str | None:
+    """What is wrong with the student's reprojection_jacobians on a small scene, or None.
+
+    Each block (the rotation and centre parts of J_cam, and J_point) is compared with
+    central differences of the grader's projection (error ~1e-9 relative); a block equal
+    to minus the truth has the wrong sign.
+    """
+    if _JACOBIAN_VERDICT:
+        return _JACOBIAN_VERDICT[0]
+    scene = multi_view_scene(3, 20, seed=60)
+    Cs, Rs, X = perturbed_start(scene, seed=60)
+    args = (scene.K, Cs, Rs, X, scene.camera_idx, scene.point_idx)
+    uv_true, cam_true, point_true = numeric_jacobians(*args)
+    result = ba.reprojection_jacobians(*args)
+    if not isinstance(result, tuple) or len(result) != 4:
+        verdict = "reprojection_jacobians should return (uv_hat, J_cam, J_point, depth)"
+    else:
+        n = len(scene.uv)
+        uv_hat = as_array(result[0], "uv_hat", (n, 2)).astype(float)
+        J_cam = as_array(result[1], "J_cam", (n, 2, 6)).astype(float)
+        J_point = as_array(result[2], "J_point", (n, 2, 3)).astype(float)
+        verdict = None
+        if np.abs(uv_hat - uv_true).max() > 1e-6:
+            verdict = "reprojection_jacobians: uv_hat is not the projection K R (X - C)"
+        blocks = (
+            ("the rotation part of J_cam", J_cam[:, :, :3], cam_true[:, :, :3]),
+            ("the centre part of J_cam", J_cam[:, :, 3:], cam_true[:, :, 3:]),
+            ("J_point", J_point, point_true),
+        )
+        for name, got, true in blocks:
+            if verdict is not None:
+                break
+            scale = np.abs(true).max()
+            if np.abs(got - true).max() <= 1e-5 * scale:
+                continue
+            if np.abs(got + true).max() <= 1e-5 * scale:
+                verdict = f"{name} has the wrong sign (it is minus the derivative)"
+            else:
+                verdict = (
+                    f"{name} differs from finite differences of the projection by up to "
+                    f"{np.abs(got - true).max():.3g} (entries up to {scale:.3g})"
+                )
+    _JACOBIAN_VERDICT.append(verdict)
+    return verdict
 
 
 # --- build_visibility_matrix -----------------------------------------------------------
@@ -187,7 +269,14 @@ def test_visibility_matrix_bad_input():
 # --- bundle_adjustment ------------------------------------------------------------------
 
 
-@points(3)
+@points(1)
+def test_reprojection_jacobians_match_finite_differences():
+    verdict = jacobian_problem()
+    if verdict is not None:
+        raise GradingFailure(f"on 3 cameras and 20 points: {verdict}")
+
+
+@points(2)
 def test_noise_free_observations_recover_the_truth():
     scene = multi_view_scene(5, 150, seed=70)
     Cs0, Rs0, X0 = perturbed_start(scene, seed=1)
@@ -196,8 +285,7 @@ def test_noise_free_observations_recover_the_truth():
     if not after < 1e-6:
         raise GradingFailure(
             f"noise-free observations: the mean reprojection error went from {before:.3g} px to "
-            f"{after:.3g} px, expected ~0: the optimisation does not converge (check the "
-            "Jacobians: signs, and which camera and point each pair of rows belongs to)"
+            f"{after:.3g} px, expected ~0: the optimisation does not converge" + jacobian_hint()
         )
     # Camera 0 is fixed at the truth, so the gauge leaves only a scale about its centre.
     c0 = scene.Cs[0]
@@ -224,16 +312,37 @@ def noisy_problems():
 @points(2)
 def test_noisy_result_is_a_minimum():
     for scene, start in noisy_problems():
-        Cs, Rs, X, _ = run(scene, *start)
+        Cs, Rs, X, info = run(scene, *start)
         final = cost(scene, Cs, Rs, X)
         cameras, points_only = available_decrease(scene, Cs, Rs, X)
         # Converged to a relative change of 1e-6, nothing may gain more than 1e-5 of the cost.
-        if max(cameras, points_only) > 1e-5 * final:
-            raise GradingFailure(
-                f"1 px noise: the result is not a minimum; moving the cameras one at a time could "
-                f"still lower the cost {final:.6g} by {cameras:.3g}, moving the points by "
-                f"{points_only:.3g} (stopped too early? a camera held that should not be?)"
+        limit = 1e-5 * final
+        if max(cameras.sum(), points_only) <= limit:
+            continue
+        what = (
+            f"1 px noise: the result is not a minimum; moving the cameras one at a time could "
+            f"still lower the cost {final:.6g} by {cameras.sum():.3g}, moving the points by "
+            f"{points_only:.3g}"
+        )
+        stuck = [int(i) for i in np.flatnonzero(cameras > limit)]
+        if jacobian_hint():
+            raise GradingFailure(what + jacobian_hint())
+        if points_only <= limit and len(stuck) < len(Cs) - 1:
+            # Everything else is at its optimum: those cameras did not move freely. The
+            # gauge camera k keeps one coordinate of its centre, which costs nothing.
+            k = int(np.argmax(np.linalg.norm(start[0] - start[0][0], axis=1)))
+            names = ", ".join(
+                f"camera {i} (the scale gauge) is held but only one coordinate of its centre "
+                "should be"
+                if i == k
+                else f"camera {i} is held but is not in fixed_cameras"
+                for i in stuck
             )
+            raise GradingFailure(f"{what}: only cameras {stuck} can still gain, so {names}")
+        raise GradingFailure(
+            f"{what}: bundle_adjustment stopped before the minimum (after "
+            f"{info.get('iterations', '?')} iterations)"
+        )
 
 
 @points(2)
@@ -333,14 +442,22 @@ def test_rotations_stay_orthonormal():
     if off > 1e-9 or det.min() < 0:
         raise GradingFailure(
             f"the returned rotations are not rotations: max |R R^T - I| = {off:.2e}, det R "
-            f"{describe(det)}; update R by a rotation (R <- exp([w]x) R), not by adding to it"
+            f"{describe(det)}; update R by a rotation (R <- exp([w]x) R)"
         )
 
 
 @points(2)
 def test_info_reports_the_errors_and_the_cost_history():
-    scene, (Cs0, Rs0, X0) = small_problem(seed=83)
-    Cs, Rs, X, info = run(scene, Cs0, Rs0, X0)
+    scene, start = small_problem(seed=83)
+    check_info(scene, *start)
+    # Past the minimum (no tolerance, 15 iterations) steps are refused: a step that only
+    # rounding could lower gains nothing. A refused step is an iteration with the cost
+    # unchanged, so the history never goes up, not even by rounding.
+    check_info(scene, *start, function_tolerance=0.0, parameter_tolerance=0.0, max_iterations=15)
+
+
+def check_info(scene, Cs0, Rs0, X0, **options):
+    Cs, Rs, X, info = run(scene, Cs0, Rs0, X0, **options)
     missing = {"initial_error_px", "final_error_px", "iterations", "cost_history"} - set(info)
     if missing:
         raise GradingFailure(f"info has no {', '.join(sorted(missing))}")
@@ -363,7 +480,8 @@ def test_info_reports_the_errors_and_the_cost_history():
     if history.ndim != 1 or len(history) != iterations + 1:
         raise GradingFailure(
             f"info['cost_history'] should hold iterations + 1 = {iterations + 1} costs (before "
-            f"the first iteration and after each), got shape {history.shape}"
+            f"the first iteration and after each, a refused step included), got shape "
+            f"{history.shape}"
         )
     for at, expected in ((0, cost(scene, Cs0, Rs0, X0)), (-1, cost(scene, Cs, Rs, X))):
         if not np.isclose(history[at], expected, rtol=1e-6):
@@ -376,10 +494,10 @@ def test_info_reports_the_errors_and_the_cost_history():
                 f"info['cost_history'][{at}] is {history[at]:.6g}, expected the cost 1/2 sum of "
                 f"squared residuals = {expected:.6g}{hint}"
             )
-    if np.any(np.diff(history) > 1e-9 * history[0]):
+    if np.any(np.diff(history) > (0.0 if options else 1e-9 * history[0])):
         raise GradingFailure(
-            "info['cost_history'] increases: Levenberg-Marquardt only accepts steps that "
-            "lower the cost"
+            "info['cost_history'] increases: it holds the cost after each iteration, and "
+            "Levenberg-Marquardt only accepts steps that lower the cost"
         )
 
 
@@ -403,11 +521,20 @@ def test_memory_grows_linearly_with_the_observations():
     # observations make it 16 times bigger. Ours keeps a few blocks per observation.
     per_obs = memory_large / len(large.uv)
     if memory_large / memory_small > 1.5 * ratio_obs or per_obs > 20_000:
-        raise GradingFailure(
+        what = (
             f"peak memory {memory_small / 2**20:.1f} MB for {len(small.uv)} observations, "
             f"{memory_large / 2**20:.1f} MB ({per_obs / 1000:.0f} kB per observation) for "
-            f"{len(large.uv)}: it should grow linearly; is the Jacobian (or J^T J) dense?"
+            f"{len(large.uv)}: it should grow linearly"
         )
+        # Growth as the square (exponent ~2) is a matrix dense in both directions: the
+        # 2 O x (6 n_c + 3 n_p) Jacobian or the (6 n_c + 3 n_p)^2 normal matrix.
+        exponent = np.log(memory_large / memory_small) / np.log(ratio_obs)
+        if exponent > 1.6:
+            what += (
+                f", but it grows about as the square of the observations (exponent "
+                f"{exponent:.1f}): a dense matrix over all the points, such as J or J^T J"
+            )
+        raise GradingFailure(what)
 
 
 @points(1)

@@ -17,13 +17,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.sparse
+import scipy.sparse.linalg
 
-from course.grader import GradingFailure, exercise, expect_value_error
+from course import impl
+from course.grader import GradingFailure, exercise, expect_value_error, student_chain
 from course.provided.alignment import pose_errors, robust_umeyama, scene_size
 from course.provided.geometry import depth, project
 from course.provided.reconstruction import Reconstruction, StageRecord
 from course.provided.sfm_dataset import load_sfm_dataset, write_sfm_dataset
-from data_synthetic.scenes import multi_view_scene, two_view_problem
+from data_synthetic.scenes import multi_view_scene, sampson_error_px, two_view_problem
 
 from .common import describe
 
@@ -102,6 +105,108 @@ def reprojection(rec: Reconstruction) -> np.ndarray:
     return errors
 
 
+def _reprojection_with(rec: Reconstruction, C: np.ndarray, R: np.ndarray) -> np.ndarray:
+    errors = np.zeros(rec.n_observations)
+    for k, image in enumerate(rec.image_ids):
+        here = rec.obs_image == image
+        with np.errstate(all="ignore"):
+            uv = project(rec.K, C[k], R[k], rec.X[rec.obs_point[here]])
+        errors[here] = np.linalg.norm(uv - rec.obs_uv[here], axis=1)
+    return errors
+
+
+def convention_problem(rec: Reconstruction) -> str | None:
+    """A pose convention mistake that the result's own points and pixels show, or None.
+
+    The points fit their observations (median error within 2 px) only with the centres
+    ``-R^T C`` (the student's C is then the translation ``t = -R C``) or only with ``R^T``.
+    """
+    C, R = np.asarray(rec.C, dtype=float), np.asarray(rec.R, dtype=float)
+    if np.median(_reprojection_with(rec, C, R)) <= 10.0:
+        return None
+    as_centre = -np.einsum("vji,vj->vi", R, C)  # C = -R^T t
+    if np.median(_reprojection_with(rec, as_centre, R)) <= 2.0:
+        return (
+            "the points fit their observations only with the centres -R^T C: you returned "
+            "the translation t = -R C as the centre (a pose is (C, R), x ~ K R (X - C))"
+        )
+    if np.median(_reprojection_with(rec, C, R.transpose(0, 2, 1))) <= 2.0:
+        return (
+            "the points fit their observations only with R^T: you returned R^T (camera to "
+            "world) for R, which maps the world to the camera (x ~ K R (X - C))"
+        )
+    return None
+
+
+def check_conventions(rec: Reconstruction) -> None:
+    problem = convention_problem(rec)
+    if problem is not None:
+        raise GradingFailure(problem)
+
+
+def remaining_decrease(rec: Reconstruction) -> float:
+    """How much one Gauss-Newton step on every camera and point could still lower the
+    reprojection cost 1/2 sum |e|^2, as a fraction of it (~0 at a minimum).
+
+    The Jacobian is central differences of the grader's projection (a residual depends on
+    one camera and one point, so perturbing one parameter of every camera, or of every
+    point, at once gives that column for all of them); the step is the least-squares
+    solution, which leaves the 7 gauge directions alone.
+    """
+    from scipy.spatial.transform import Rotation
+
+    C, R, X = (np.asarray(a, dtype=float) for a in (rec.C, rec.R, rec.X))
+    camera = np.searchsorted(rec.image_ids, rec.obs_image, sorter=np.argsort(rec.image_ids))
+    camera = np.argsort(rec.image_ids)[camera]
+    point = np.asarray(rec.obs_point)
+
+    def residuals(C, R, X):
+        out = np.empty((len(point), 2))
+        for k in range(len(C)):
+            here = camera == k
+            out[here] = project(rec.K, C[k], R[k], X[point[here]]) - rec.obs_uv[here]
+        return out.ravel()
+
+    r = residuals(C, R, X)
+    eps = 1e-6
+    n_c, n_p = len(C), len(X)
+    J = scipy.sparse.lil_matrix((len(r), 6 * n_c + 3 * n_p))
+    rows = np.arange(len(r)).reshape(-1, 2)
+    for a in range(3):
+        d = np.zeros(3)
+        d[a] = eps
+        turn = [Rotation.from_rotvec(sign * d).as_matrix() for sign in (1.0, -1.0)]
+        columns = (
+            (6 * camera + a, residuals(C, turn[0] @ R, X) - residuals(C, turn[1] @ R, X)),
+            (6 * camera + 3 + a, residuals(C + d, R, X) - residuals(C - d, R, X)),
+            (6 * n_c + 3 * point + a, residuals(C, R, X + d) - residuals(C, R, X - d)),
+        )
+        for column, difference in columns:
+            J[rows.ravel(), np.repeat(column, 2)] = difference / (2 * eps)
+    J = scipy.sparse.csr_matrix(J)
+    step = scipy.sparse.linalg.lsqr(J, -r, atol=1e-12, btol=1e-12)[0]
+    return float(np.sum((J @ step) ** 2) / np.sum(r**2))
+
+
+def pose_bounds(c: Case) -> tuple[float, float]:
+    """The largest rotation error (degrees) and centre error (fraction of the scene) that
+    the pixel noise explains on the 5-view noisy case."""
+    # The errors come from the pixel noise: a pose fitted to pixels with noise sigma is
+    # off by about sigma / f radians times a factor of the geometry (the number of points,
+    # the arc of cameras along which rotation and centre trade off, the alignment), and so
+    # is each centre as a fraction of the scene. Measured on the reference over 40 seeds of
+    # this scene generator (5 views, 300 points, 0.5 px, 5% outliers; seeds 200-239), the
+    # worst camera of a scene is at 1.37 +- 0.57 sigma / f (max 3.0) in radians and
+    # 1.37 +- 0.51 (max 2.9) in scene fractions. The rotation has a longer tail (40 other
+    # seeds, 300-339: one scene at 5.6 with bundle_adjust="end"), so we allow 8 sigma / f
+    # for the rotation and 4.5 sigma / f for the centres: 0.23 to 0.57 degrees and 0.23%
+    # to 0.56% of the scene for f = 1000 to 400 px.
+    f = float(min(c.scene.K[0, 0], c.scene.K[1, 1]))
+    max_rotation_deg = np.degrees(8.0 * NOISE_PX / f)
+    max_centre = 4.5 * NOISE_PX / f
+    return float(max_rotation_deg), float(max_centre)
+
+
 # ----------------------------------------------------------------------------- RANSAC
 
 
@@ -130,6 +235,16 @@ def test_ransac_on_all_pairs_keeps_every_pair_and_rejects_outliers():
         obs_i = c.obs_scene[_observation(c, rows, i)]
         obs_j = c.obs_scene[_observation(c, rows, j)]
         wrong = c.scene.is_outlier[obs_i] | c.scene.is_outlier[obs_j]
+        F = np.asarray(pm.F, dtype=float)
+        good = inliers & ~wrong
+        if (
+            np.median(sampson_error_px(F, x_i[good], x_j[good])) > 3 * NOISE_PX
+            and np.median(sampson_error_px(F.T, x_i[good], x_j[good])) <= 3 * NOISE_PX
+        ):
+            raise GradingFailure(
+                f"pair {i}-{j}: F satisfies x_i^T F x_j = 0; it should satisfy x_j^T F x_i = 0 "
+                "(image i first)"
+            )
         recalls.append(np.mean(inliers[~wrong]))
         accepted.append(np.mean(inliers[wrong]) if wrong.any() else 0.0)
     # 0.5 px noise and RANSAC's 3 px threshold: nearly every true match is an inlier;
@@ -214,14 +329,14 @@ def test_registers_every_image():
 def test_noise_free_scene_is_reconstructed_exactly():
     c = case("exact")
     rec = reconstruct("exact")
+    check_conventions(rec)
     C_true, R_true = registered_truth(c, rec)
     errors = pose_errors(rec.C, rec.R, C_true, R_true, size=c.size)
     if errors["rotation_deg"].max() > 1e-4 or errors["centre_fraction"].max() > 1e-5:
         raise GradingFailure(
             "noise-free matches should give the true cameras up to a similarity; after "
             f"alignment the rotation errors are {describe(errors['rotation_deg'])} degrees and "
-            f"the centre errors {describe(errors['centre_fraction'])} of the scene size "
-            "(translation t = -R C taken for the centre? R transposed?)"
+            f"the centre errors {describe(errors['centre_fraction'])} of the scene size"
         )
     error = reprojection(rec)
     if error.max() > 1e-3:  # 1e-6 of the image size: the solvers stop at such tolerances
@@ -232,7 +347,9 @@ def test_noise_free_scene_is_reconstructed_exactly():
 
 @points(3)
 def test_reprojection_error_matches_the_noise():
+    c = case("noisy")
     rec = reconstruct("noisy")
+    check_conventions(rec)
     errors = reprojection(rec)
     # After bundle adjustment the residuals are smaller than the noise by the degrees of
     # freedom of the fit: sum(e^2) / (2 O - (3 P + 6 V - 7)) estimates sigma^2 per pixel
@@ -241,10 +358,24 @@ def test_reprojection_error_matches_the_noise():
     dof = 2 * rec.n_observations - (3 * rec.n_points + 6 * rec.n_images - 7)
     sigma = float(np.sqrt(np.sum(errors**2) / max(dof, 1)))
     if not 0.85 * NOISE_PX <= sigma <= 1.15 * NOISE_PX:
-        raise GradingFailure(
+        what = (
             f"the residuals say the pixel noise is {sigma:.3f} px per coordinate; it is "
-            f"{NOISE_PX} px (expected within 15%): bundle adjustment not run, outliers kept?"
+            f"{NOISE_PX} px (expected within 15%)"
         )
+        # At a minimum a Gauss-Newton step gains ~0; the filter after the last bundle
+        # adjustment moves it off by a few per cent at most (3% where a broken pair F
+        # made it drop a third of the points), and a result that bundle adjustment never
+        # refined gains 40-75%.
+        gain = remaining_decrease(rec)
+        outlier = c.scene.is_outlier[c.obs_scene[np.asarray(rec.obs_index)]]
+        if gain > 0.1:
+            what += (
+                f": the result is not a minimum of the reprojection error (one Gauss-Newton "
+                f"step on all the cameras and points would lower it by {gain:.0%})"
+            )
+        elif outlier.mean() > 0.005:
+            what += f": {outlier.sum()} of the {len(outlier)} observations used are outliers"
+        raise GradingFailure(what)
 
 
 @points(3)
@@ -252,18 +383,18 @@ def test_poses_match_the_truth_after_alignment():
     c = case("noisy")
     for options in ({}, {"bundle_adjust": "end"}):
         rec = reconstruct("noisy", **options)
+        check_conventions(rec)
         C_true, R_true = registered_truth(c, rec)
         errors = pose_errors(rec.C, rec.R, C_true, R_true, size=c.size)
-        # One pixel of noise (0.5 px) is 0.07 degrees at the shortest focal (400 px), and
-        # each camera sees ~200 points; rotation and centre trade off along the arc of
-        # cameras, so we allow 0.5 degrees and 1% of the scene size. Wrong conventions
-        # are off by degrees.
-        if errors["rotation_deg"].max() > 0.5 or errors["centre_fraction"].max() > 0.01:
+        max_rotation_deg, max_centre = pose_bounds(c)
+        rotation, centre = errors["rotation_deg"].max(), errors["centre_fraction"].max()
+        if rotation > max_rotation_deg or centre > max_centre:
             raise GradingFailure(
                 f"reconstruct(..., {options or 'defaults'}) on 0.5 px noise with 5% outliers: "
-                f"rotation errors {describe(errors['rotation_deg'])} degrees (at most 0.5), "
-                f"centre errors {describe(100 * errors['centre_fraction'])}% of the scene "
-                "(at most 1%) after a similarity alignment"
+                f"rotation errors {describe(errors['rotation_deg'])} degrees (at most "
+                f"{max_rotation_deg:.3f}), centre errors "
+                f"{describe(100 * errors['centre_fraction'])}% of the scene (at most "
+                f"{100 * max_centre:.3f}%) after a similarity alignment"
             )
 
 
@@ -284,7 +415,7 @@ def test_points_match_the_truth():
     if np.mean(distance < 0.01) < 0.95:
         raise GradingFailure(
             f"only {np.mean(distance < 0.01):.1%} of the points are within 1% of the scene "
-            "size of their true position (point_row right? expected >= 95%)"
+            "size of the true position of their row (point_row), expected >= 95%"
         )
 
 
@@ -292,6 +423,7 @@ def test_points_match_the_truth():
 def test_outliers_are_not_used():
     c = case("noisy")
     rec = reconstruct("noisy")
+    check_conventions(rec)
     index = np.asarray(rec.obs_index)
     if index.min(initial=0) < 0:
         raise GradingFailure("obs_index should give each observation's index in the dataset")
@@ -301,17 +433,21 @@ def test_outliers_are_not_used():
     if outlier.mean() > 0.005:
         raise GradingFailure(
             f"{outlier.sum()} of the {len(outlier)} observations used are outliers "
-            f"({outlier.mean():.1%}; expected below 0.5%): filter by reprojection error"
+            f"({outlier.mean():.1%}; expected below 0.5%)"
         )
-    if reprojection(rec).max() > 10.0:
+    # The last step is the filter: no observation may be left above the threshold.
+    worst = reprojection(rec).max()
+    if worst > 4.0 + 1e-6:
         raise GradingFailure(
-            f"an observation has a reprojection error of {reprojection(rec).max():.1f} px"
+            f"an observation has a reprojection error of {worst:.2f} px, above "
+            "max_reprojection_px = 4 px: drop such observations after every bundle adjustment"
         )
 
 
 @points(2)
 def test_stages_are_recorded():
     rec = reconstruct("noisy")
+    check_conventions(rec)
     stages = list(rec.stages)
     if not stages or not all(isinstance(s, StageRecord) for s in stages):
         raise GradingFailure("Reconstruction.stages should be a list of StageRecord")
@@ -344,12 +480,18 @@ def test_stages_are_recorded():
     }
     for before, after in zip(stages, stages[1:], strict=False):
         if refinements.get(before.stage) == after.stage:
+            if after.rms_px == before.rms_px and after.n_observations == before.n_observations:
+                raise GradingFailure(
+                    f"images {before.images}: '{after.stage}' did not change the error of "
+                    f"'{before.stage}' ({before.rms_px:.4f} px on {before.n_observations} "
+                    "observations): the refinement should lower it"
+                )
             if not after.rms_px < before.rms_px or after.n_observations != before.n_observations:
                 raise GradingFailure(
                     f"images {before.images}: '{before.stage}' RMS {before.rms_px:.4f} px on "
                     f"{before.n_observations} observations, then '{after.stage}' "
                     f"{after.rms_px:.4f} px on {after.n_observations}: the refinement should "
-                    "lower the error of the same observations (is it run?)"
+                    "lower the error of the same observations"
                 )
     final = stages[-1]
     errors = reprojection(rec)
@@ -368,6 +510,7 @@ def test_reconstruction_fields_are_consistent():
     c = case("noisy")
     rec = reconstruct("noisy")
     rec.validate()
+    check_conventions(rec)
     ds = c.dataset
     if not np.allclose(rec.K, ds.K):
         raise GradingFailure("Reconstruction.K should be the dataset's K")
@@ -407,6 +550,14 @@ def test_reconstruction_fields_are_consistent():
 @points(1)
 def test_same_seed_same_reconstruction():
     c = case("small")
+    rng = np.random.default_rng(7)
+    state = rng.bit_generator.state
+    pipeline.ransac_on_all_pairs(c.dataset, rng=rng)
+    if rng.bit_generator.state == state:
+        raise GradingFailure(
+            "ransac_on_all_pairs did not draw from the rng it was given: pass it on to "
+            "get_inliers_ransac"
+        )
     a = pipeline.reconstruct(c.dataset, rng=7, progress=False)
     b = pipeline.reconstruct(c.dataset, rng=7, progress=False)
     # Equal up to rounding: multithreaded BLAS (in scipy's least squares) may sum in a
@@ -441,3 +592,69 @@ def test_bad_input():
         case="a dataset whose only pair has 5 matches",
         progress=False,
     )
+
+
+# ----------------------------------------------------------------------------- integration
+
+
+def _chain_problem(reconstruct_function) -> str | None:
+    """What goes wrong when ``reconstruct_function`` runs on the noisy case, or None."""
+    c = case("noisy")
+    try:
+        rec = reconstruct_function(c.dataset, rng=0, progress=False)
+    except Exception as error:
+        origin = getattr(error, "course_origin", None)
+        where = f" in `{origin[0]}` ({origin[1]})" if origin else ""
+        if isinstance(error, NotImplementedError):
+            if origin is None or origin[2] == 8:
+                raise  # the pipeline itself is not written yet: its one line
+            return str(error)
+        return f"{type(error).__name__}{where}: {error}"
+    if not isinstance(rec, Reconstruction):
+        return f"reconstruct returned a {type(rec).__name__}, not a Reconstruction"
+    ids = sorted(int(i) for i in rec.image_ids)
+    if ids != list(range(1, N_VIEWS + 1)):
+        return f"registered images {ids} of 1..{N_VIEWS}"
+    problem = convention_problem(rec)
+    if problem is not None:
+        return problem
+    C_true, R_true = registered_truth(c, rec)
+    errors = pose_errors(rec.C, rec.R, C_true, R_true, size=c.size)
+    max_rotation_deg, max_centre = pose_bounds(c)
+    rotation, centre = errors["rotation_deg"].max(), errors["centre_fraction"].max()
+    if rotation > max_rotation_deg or centre > max_centre:
+        return (
+            f"poses off by up to {rotation:.3f} degrees and {100 * centre:.3f}% of the scene "
+            f"(the noise explains {max_rotation_deg:.3f} degrees and {100 * max_centre:.3f}%)"
+        )
+    return None
+
+
+@points(0)
+def test_integration_your_whole_chain():
+    # Scores nothing (each module is graded on its own code): it runs your pipeline with
+    # YOUR modules 1-7, and names the first module whose code breaks the chain.
+    if impl.implementation() != "course":
+        problem = _chain_problem(pipeline.reconstruct)
+        if problem is not None:
+            raise GradingFailure(f"the whole chain: {problem}")
+        return
+    if not impl.has_reference():
+        problem = _chain_problem(impl.load("sfm.pipeline").reconstruct)
+        if problem is not None:
+            raise GradingFailure(f"your whole chain breaks: {problem}")
+        return
+    if _chain_problem(student_chain("sfm.pipeline").reconstruct) is None:
+        return
+    earlier = sorted((n, name) for name, n in impl.SYLLABUS.items() if n < 8)
+    for k in range(0, 8):
+        student = {name for n, name in earlier if n <= k}
+        problem = _chain_problem(student_chain("sfm.pipeline", student).reconstruct)
+        if problem is None:
+            continue
+        if k == 0:
+            raise GradingFailure(f"your pipeline fails with the reference modules 1-7: {problem}")
+        name = next(name for n, name in earlier if n == k)
+        path = impl.exercise_file(name, "course").relative_to(impl.ROOT)
+        raise GradingFailure(f"your whole chain breaks in module {k} ({path}): {problem}")
+    raise GradingFailure("your whole chain fails, but not reproducibly")

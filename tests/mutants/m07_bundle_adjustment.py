@@ -7,7 +7,7 @@ DELTA_POINT = '        delta_point = -np.einsum("pij,pj->pi", L_inv_T @ L_inv, r
 
 MUTANTS = [
     Mutant(
-        id="visibility-transposed",
+        id="ba-visibility-transposed",
         module=7,
         file=FILE,
         function="build_visibility_matrix",
@@ -23,7 +23,7 @@ MUTANTS = [
         mistake="the visibility matrix with cameras as rows (n_cameras, n_points)",
     ),
     Mutant(
-        id="negative-index-wraps",
+        id="ba-negative-index-wraps",
         module=7,
         file=FILE,
         function="_check_indices",
@@ -33,7 +33,7 @@ MUTANTS = [
         mistake="no check for negative indices (numpy wraps -1 around to the last camera)",
     ),
     Mutant(
-        id="jacobian-centre-sign",
+        id="ba-jacobian-centre-sign",
         module=7,
         file=FILE,
         function="reprojection_jacobians",
@@ -43,7 +43,7 @@ MUTANTS = [
         mistake="d uv / d C = +d uv / d X (the sign of d Y / d C = -R lost)",
     ),
     Mutant(
-        id="jacobian-rotation-sign",
+        id="ba-jacobian-rotation-sign",
         module=7,
         file=FILE,
         function="reprojection_jacobians",
@@ -53,7 +53,7 @@ MUTANTS = [
         mistake="d Y / d omega = +[Y]x instead of -[Y]x",
     ),
     Mutant(
-        id="rotation-added",
+        id="ba-rotation-added",
         module=7,
         file=FILE,
         function="bundle_adjustment",
@@ -69,7 +69,7 @@ MUTANTS = [
         mistake="R <- R + [omega]x R (the first-order update, not a rotation)",
     ),
     Mutant(
-        id="no-scale-gauge",
+        id="ba-no-scale-gauge",
         module=7,
         file=FILE,
         function="bundle_adjustment",
@@ -79,7 +79,7 @@ MUTANTS = [
         mistake="a missing scale gauge: only the fixed camera is held",
     ),
     Mutant(
-        id="gauge-camera-held-whole",
+        id="ba-gauge-camera-held-whole",
         module=7,
         file=FILE,
         function="bundle_adjustment",
@@ -89,7 +89,7 @@ MUTANTS = [
         mistake="holding the whole centre of the gauge camera k, not one coordinate",
     ),
     Mutant(
-        id="fixed-cameras-ignored",
+        id="ba-fixed-cameras-ignored",
         module=7,
         file=FILE,
         function="bundle_adjustment",
@@ -99,26 +99,24 @@ MUTANTS = [
         mistake="always holding camera 0, whatever fixed_cameras says",
     ),
     Mutant(
-        id="stops-at-first-refusal",
+        id="ba-decrease-after-update",
         module=7,
         file=FILE,
         function="bundle_adjustment",
         find=(
-            "            history.append(cost)\n"
-            "            damping, nu = damping * nu, 2 * nu\n"
-            "        size = "
+            "            decrease = (cost - new_cost) / cost if cost > 0 else 0.0\n"
+            "            Cs, Rs, X, cost = new_Cs, new_Rs, new_X, new_cost\n"
         ),
         replace=(
-            "            history.append(cost)\n"
-            "            termination = 'the cost went up'\n"
-            "            break\n"
-            "        size = "
+            "            Cs, Rs, X, cost = new_Cs, new_Rs, new_X, new_cost\n"
+            "            decrease = (cost - new_cost) / cost if cost > 0 else 0.0\n"
         ),
         phrase="stopped before the minimum",
-        mistake="stopping at the first refused step instead of raising the damping",
+        mistake="the relative decrease computed after the cost is updated (always 0: stops "
+        "after the first accepted step)",
     ),
     Mutant(
-        id="error-is-rms",
+        id="ba-error-is-rms",
         module=7,
         file=FILE,
         function="bundle_adjustment",
@@ -128,7 +126,7 @@ MUTANTS = [
         mistake="info['initial_error_px'] as the RMS error, not the mean Euclidean error",
     ),
     Mutant(
-        id="cost-without-half",
+        id="ba-cost-without-half",
         module=7,
         file=FILE,
         function="bundle_adjustment",
@@ -144,7 +142,7 @@ MUTANTS = [
         mistake="the cost as the sum of squared residuals, without the 1/2",
     ),
     Mutant(
-        id="history-skips-refused",
+        id="ba-history-skips-refused",
         module=7,
         file=FILE,
         function="bundle_adjustment",
@@ -157,7 +155,7 @@ MUTANTS = [
         mistake="no entry in cost_history for a refused step",
     ),
     Mutant(
-        id="history-records-refused-cost",
+        id="ba-history-records-refused-cost",
         module=7,
         file=FILE,
         function="bundle_adjustment",
@@ -173,7 +171,7 @@ MUTANTS = [
         mistake="recording the cost of a refused step in cost_history",
     ),
     Mutant(
-        id="dense-normal-matrix",
+        id="ba-dense-normal-matrix",
         module=7,
         file=FILE,
         function="bundle_adjustment",

@@ -6,7 +6,7 @@ FILE = "sfm/pipeline.py"
 
 MUTANTS = [
     Mutant(
-        id="pair-arguments-swapped",
+        id="pipeline-pair-arguments-swapped",
         module=8,
         file=FILE,
         function="ransac_on_all_pairs",
@@ -16,7 +16,7 @@ MUTANTS = [
         mistake="RANSAC called with the two images swapped: the pair's F is F^T",
     ),
     Mutant(
-        id="min-matches-ignored",
+        id="pipeline-min-matches-ignored",
         module=8,
         file=FILE,
         function="ransac_on_all_pairs",
@@ -26,17 +26,17 @@ MUTANTS = [
         mistake="min_matches not used: every pair with 8 matches is kept",
     ),
     Mutant(
-        id="ransac-rng-not-passed",
+        id="pipeline-ransac-rng-not-passed",
         module=8,
         file=FILE,
         function="ransac_on_all_pairs",
         find="get_inliers_ransac(x_i, x_j, threshold=threshold, rng=rng)",
         replace="get_inliers_ransac(x_i, x_j, threshold=threshold)",
-        phrase="the same rng seed should give the same reconstruction",
+        phrase="did not draw from the rng",
         mistake="RANSAC on the pairs draws from a fresh generator, not from rng",
     ),
     Mutant(
-        id="initial-pair-most-inliers",
+        id="pipeline-initial-pair-most-inliers",
         module=8,
         file=FILE,
         function="choose_initial_pair",
@@ -46,17 +46,7 @@ MUTANTS = [
         mistake="the initial pair with the most inliers, whatever its baseline",
     ),
     Mutant(
-        id="no-reprojection-filter",
-        module=8,
-        file=FILE,
-        function="filter",
-        find='bad = ~(errors <= self.options["max_reprojection_px"])',
-        replace="bad = ~np.isfinite(errors)",
-        phrase="of the observations used are outliers",
-        mistake="observations never dropped by their reprojection error (only behind a camera)",
-    ),
-    Mutant(
-        id="no-nonlinear-pnp",
+        id="pipeline-no-nonlinear-pnp",
         module=8,
         file=FILE,
         function="register",
@@ -66,7 +56,7 @@ MUTANTS = [
         mistake="nonlinear PnP not run after PnP RANSAC",
     ),
     Mutant(
-        id="no-ba-after-registration",
+        id="pipeline-no-ba-after-registration",
         module=8,
         file=FILE,
         function="reconstruct",
@@ -80,7 +70,7 @@ MUTANTS = [
         mistake="bundle adjustment only on the initial pair, never after a registration",
     ),
     Mutant(
-        id="ba-gauge-second-camera",
+        id="pipeline-ba-gauge-second-camera",
         module=8,
         file=FILE,
         function="bundle_adjust",
@@ -90,7 +80,7 @@ MUTANTS = [
         mistake="bundle adjustment holds the second camera of the initial pair, not the first",
     ),
     Mutant(
-        id="translation-for-centre",
+        id="pipeline-translation-for-centre",
         module=8,
         file=FILE,
         function="result",
@@ -100,7 +90,7 @@ MUTANTS = [
         mistake="the translation t = -R C returned as the camera centre",
     ),
     Mutant(
-        id="rotation-transposed",
+        id="pipeline-rotation-transposed",
         module=8,
         file=FILE,
         function="result",
