@@ -8,6 +8,7 @@ projection, never with the student's functions.
 """
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from course.grader import GradingFailure, exercise, expect_value_error
-from course.provided.geometry import look_at, project, rotation_angle_deg
+from course.provided.geometry import depth, look_at, project, rotation_angle_deg
 from data_synthetic.scenes import multi_view_scene, place_outliers, random_intrinsics
 
 from .common import as_array, describe
@@ -89,8 +90,40 @@ def rotation_problem(R) -> str | None:
     if orthogonality > 1e-9:
         return f"R is not a rotation: |R^T R - I| = {orthogonality:.2e}"
     if np.linalg.det(R) < 0:
-        return "R is not a rotation: det(R) = -1, a reflection"
+        return (
+            "R is not a rotation: det(R) = -1, a reflection (P is known up to sign: flip it "
+            "so that the det of its 3x3 part is > 0 before R = U V^T)"
+        )
     return None
+
+
+def linear_rotation_problem(R) -> str | None:
+    """rotation_problem, with the fix for a DLT's 3x3 part that is not orthonormal."""
+    why = rotation_problem(R)
+    if why is not None and "|R^T R - I|" in why:
+        why += "; re-orthogonalise the 3x3 part of P by SVD (R = U V^T)"
+    return why
+
+
+def quaternion_problem(R) -> str | None:
+    """Why the R of nonlinear_pnp is not a rotation, or None. The rotation formula of a
+    quaternion q of squared length s != 1 gives R = (1 - s) I + s Q, Q a rotation; with
+    b = 1 - s, (R - b I)^T (R - b I) = s^2 I is linear in b, so b is a least-squares fit."""
+    why = rotation_problem(R)
+    if why is None:
+        return None
+    E, D = R.T @ R - np.eye(3), R + R.T - 2 * np.eye(3)
+    if np.linalg.norm(D) > 1e-12:
+        b = float(np.sum(E * D) / np.sum(D * D))
+        s = 1.0 - b
+        Q = (R - b * np.eye(3)) / s if abs(s) > 1e-12 else np.zeros((3, 3))
+        if np.abs(Q.T @ Q - np.eye(3)).max() <= 1e-9 and np.linalg.det(Q) > 0:
+            return (
+                f"{why}; R = (1 - s) I + s Q with Q a rotation and s = {s:.6g}: the rotation "
+                "formula of a quaternion of squared length s, not 1: build R from q / |q|, in "
+                "the residual and for the returned R"
+            )
+    return f"{why}: nonlinear_pnp must return a rotation"
 
 
 def pose_mistake(problem, C, R, otherwise: str) -> str:
@@ -104,6 +137,13 @@ def pose_mistake(problem, C, R, otherwise: str) -> str:
         return "C is the translation t = -R C: return the camera centre C = -R^T t"
     if np.allclose(C, -problem.C, atol=1e-6 * problem.scale):
         return "C has the wrong sign: C = -R^T t"
+    # The DLT on raw pixels estimates K [R | t]: its R is the closest rotation to K R.
+    U, _, Vt = np.linalg.svd(problem.K @ problem.R)
+    if np.allclose(R, U @ Vt, atol=1e-6):
+        return (
+            "this is the pose the DLT gives on raw pixels (K [R | t] read off as [R | t]): "
+            "normalise the pixels with K^-1 first"
+        )
     ratio = np.linalg.norm(C) / np.linalg.norm(problem.C)
     parallel = np.linalg.norm(C / np.linalg.norm(C) - problem.C / np.linalg.norm(problem.C))
     if np.allclose(R, problem.R, atol=1e-6) and parallel < 1e-6 and abs(ratio - 1) > 1e-6:
@@ -111,10 +151,12 @@ def pose_mistake(problem, C, R, otherwise: str) -> str:
             f"C is {ratio:.4g} times the true centre: divide t by the scale of [R | t] in P "
             "(the singular values of its 3x3 part)"
         )
-    return otherwise
+    return otherwise() if callable(otherwise) else otherwise
 
 
 def check_pose(problem, C, R, case: str, what=("R", "C"), otherwise="the pose is wrong"):
+    """Fail unless (C, R) is the true pose; ``otherwise`` (a text, or a function giving
+    it) is the hint when pose_mistake sees none of its mistakes."""
     R_error = np.abs(R - problem.R).max()
     C_error = np.linalg.norm(C - problem.C) / problem.scale
     if "R" in what and not R_error <= 1e-8:
@@ -185,12 +227,9 @@ def test_linear_pnp_returns_a_rotation_on_noisy_data():
     for seed in range(5):
         problem = pnp_problem(12, noise_px=2.0, seed=seed)
         _, R = linear(problem)
-        why = rotation_problem(R)
+        why = linear_rotation_problem(R)
         if why is not None:
-            raise GradingFailure(
-                f"12 points with 2 px noise (seed {seed}): {why}; re-orthogonalise the 3x3 "
-                "part of P by SVD (R = U V^T) after flipping P's sign so that its det is > 0"
-            )
+            raise GradingFailure(f"12 points with 2 px noise (seed {seed}): {why}")
 
 
 @points(2)
@@ -209,8 +248,7 @@ def test_linear_pnp_accuracy_on_noisy_data():
         raise GradingFailure(
             "100 points with 1 px noise: the estimated pose moves the true projections by "
             f"{describe(errors)} px^2 in all (over 10 problems), expected a mean below 100 "
-            "(the optimum is about 6): normalise the pixels with K^-1 before the DLT and "
-            "divide t by the scale of the 3x3 part (its singular values)"
+            "(the optimum is about 6)"
         )
 
 
@@ -232,9 +270,120 @@ def test_linear_pnp_bad_input():
 # --- pnp_ransac -----------------------------------------------------------------------
 
 
+def inlier_rule_mistake(problem, C, R, inliers, threshold) -> str | None:
+    """The mistake in the inlier test, when a wrong rule explains the returned inliers
+    under the returned pose (the grader's projection) better than the right one: points
+    in front of the camera with a Euclidean reprojection error within the threshold."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = project(problem.K, C, R, problem.X) - problem.x
+    e = np.linalg.norm(d, axis=1)
+    front = depth(C, R, problem.X) > 0
+    rules = {
+        "": front & (e <= threshold),
+        "squared": front & (e**2 <= threshold),
+        "coordinate": front & (np.abs(d).max(axis=1) <= threshold),
+        "cheirality": e <= threshold,
+    }
+    misses = {rule: int(np.sum(mask != inliers)) for rule, mask in rules.items()}
+    best = min(misses, key=misses.get)  # the right rule wins a tie
+    if not best or misses[best] >= misses[""] or misses[best] > max(2, 0.01 * len(inliers)):
+        return None
+    return {
+        "squared": (
+            "the inliers are those whose squared error is within the threshold, as a threshold "
+            f"on the squared error ({threshold:g} then keeps errors up to "
+            f"{np.sqrt(threshold):.3g} px): compare |pi(X) - x| itself with it"
+        ),
+        "coordinate": (
+            "the inliers are those with |du| and |dv| within the threshold, as a threshold on "
+            "each coordinate on its own: compare the Euclidean error |pi(X) - x| with it"
+        ),
+        "cheirality": (
+            "points behind the camera are counted as inliers: a point with depth "
+            "r3 (X - C) <= 0 is an outlier whatever its reprojection error"
+        ),
+    }[best]
+
+
+def linear_pnp_mistake(problem, truth) -> str | None:
+    """What is wrong with the student's linear_pnp on the true inliers ``truth``, or None."""
+    X, x, x_true = problem.X[truth], problem.x[truth], problem.x_true[truth]
+    try:
+        C, R = as_pose(pnp.linear_pnp(X, x, problem.K), "linear_pnp")
+    except ValueError as error:
+        return f"linear_pnp raised ValueError ({error}) on the {len(X)} true inliers alone"
+    why = linear_rotation_problem(R)
+    if why is None and np.array_equal(x, x_true):
+        R_error = np.abs(R - problem.R).max()
+        if R_error > 1e-8 or np.linalg.norm(C - problem.C) > 1e-6 * problem.scale:
+            why = pose_mistake(problem, C, R, "the pose is wrong")
+    # Noisy (1 px): the DLT on the 120-140 inliers of these problems moves their true
+    # projections by ~30 px^2 in all (mean over 300 problems; the largest was 160), a pose
+    # read off wrongly by thousands; 300 tells them apart.
+    elif why is None and np.sum((project(problem.K, C, R, X) - x_true) ** 2) > 300.0:
+        why = "the pose is far from the truth"
+    if why is None:
+        return None
+    return f"linear_pnp on the true inliers alone gives a wrong pose ({why}): fix linear_pnp first"
+
+
+def too_few_samples(problem, found: str) -> str:
+    w = np.mean(~problem.is_outlier)
+    needed = int(np.ceil(np.log(0.001) / np.log(1.0 - w**6)))
+    return (
+        f"{found}, although linear_pnp and pnp_ransac on the inliers alone find the pose: with "
+        f"{w:.0%} inliers a sample of 6 is clean with probability {w**6:.2g}, so 99.9% "
+        f"confidence takes about {needed} samples; it needs more samples than were drawn "
+        "(iterations_needed(w, confidence, 6), w the best inlier ratio so far)"
+    )
+
+
+def ransac_mistake(problem, threshold, result=None) -> str:
+    """What the grader can tell about a wrong result (C, R, inliers) of pnp_ransac, or
+    about a ValueError (result None), on a problem with known outliers."""
+    truth = ~problem.is_outlier
+    if (why := linear_pnp_mistake(problem, truth)) is not None:
+        return why
+    if result is None:
+        try:
+            pnp.pnp_ransac(problem.X[truth], problem.x[truth], problem.K, threshold=threshold)
+        except ValueError:
+            return "it raises ValueError even on the inliers alone"
+        return too_few_samples(problem, "no pose was found")
+    C, R, inliers = result
+    if (why := inlier_rule_mistake(problem, C, R, inliers, threshold)) is not None:
+        return why
+    if inliers.sum() >= 6:
+        C_fit, R_fit = as_pose(
+            pnp.linear_pnp(problem.X[inliers], problem.x[inliers], problem.K), "linear_pnp"
+        )
+        difference = max(np.abs(R - R_fit).max(), np.linalg.norm(C - C_fit) / problem.scale)
+        if difference > 1e-8:
+            return (
+                "the pose is not linear_pnp(X[inliers], x[inliers], K) (difference "
+                f"{difference:.2e}): refit on all the inliers, not just the best sample"
+            )
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e = np.linalg.norm(project(problem.K, problem.C, problem.R, problem.X) - problem.x, axis=1)
+    explained = int(np.sum(e <= threshold))
+    if inliers.sum() < 0.9 * explained:
+        return too_few_samples(
+            problem,
+            f"the true pose has {explained} inliers, the returned one {inliers.sum()}",
+        )
+    return "the inliers or the pose are wrong"
+
+
 def ransac(problem, **kwargs):
     kwargs.setdefault("rng", 0)
-    result = pnp.pnp_ransac(problem.X, problem.x, problem.K, **kwargs)
+    try:
+        result = pnp.pnp_ransac(problem.X, problem.x, problem.K, **kwargs)
+    except ValueError:
+        raise GradingFailure(
+            f"pnp_ransac raised ValueError on {len(problem.X)} correspondences with "
+            f"{np.mean(problem.is_outlier):.0%} outliers: "
+            f"{ransac_mistake(problem, kwargs.get('threshold', 4.0))}"
+        ) from None
     if not isinstance(result, tuple) or len(result) != 3:
         raise GradingFailure("pnp_ransac should return a triple (C, R, inliers)")
     C, R = as_pose(result[:2], "pnp_ransac")
@@ -254,7 +403,8 @@ def test_ransac_noise_free_gives_exactly_the_true_inliers():
             raise GradingFailure(
                 f"seed {seed}: {np.sum(truth & ~inliers)} true inliers missed and "
                 f"{np.sum(~truth & inliers)} outliers accepted (150 noise-free correspondences, "
-                "35% outliers, all >= 10 px from their true projection, threshold 1 px)"
+                "35% outliers, all >= 10 px from their true projection, threshold 1 px): "
+                f"{ransac_mistake(problem, 1.0, (C, R, inliers))}"
             )
         check_pose(problem, C, R, f"seed {seed}, 35% outliers, noise-free")
 
@@ -265,23 +415,27 @@ def test_ransac_noisy_with_outliers():
     # Rayleigh, exceeding 4 sigma with probability exp(-8) = 0.03%; the pose fitted to
     # ~130 noisy inliers moves the projections by ~0.3 px, so we ask for a mean recall of
     # 98%. Outliers are >= 10 px from the truth, so hardly any can come within 4 px.
-    recalls, accepted, errors = [], [], []
+    recalls, accepted, errors, cases = [], [], [], []
     for k, fraction in enumerate((0.3, 0.35, 0.4, 0.3, 0.4)):
         problem = pnp_problem(200, noise_px=1.0, outlier_fraction=fraction, seed=40 + k)
         C, R, inliers = ransac(problem, threshold=4.0, rng=k)
         recalls.append(np.mean(inliers[~problem.is_outlier]))
         accepted.append(np.mean(inliers[problem.is_outlier]))
         errors.append(true_projection_error_sq(problem, C, R))
+        cases.append((problem, (C, R, inliers)))
+
+    def mistake(worst: int) -> str:
+        return ransac_mistake(cases[worst][0], 4.0, cases[worst][1])
+
     if np.mean(recalls) < 0.98:
         raise GradingFailure(
             f"inlier recall over 5 problems (30-40% outliers, 1 px noise, threshold 4 px): "
-            f"{describe(recalls)}, expected a mean >= 0.98: is the threshold on the reprojection "
-            "error in pixels (not its square), and does the loop draw enough samples?"
+            f"{describe(recalls)}, expected a mean >= 0.98: {mistake(int(np.argmin(recalls)))}"
         )
     if np.mean(accepted) > 0.01:
         raise GradingFailure(
             f"fraction of the outliers accepted over 5 problems: {describe(accepted)}, "
-            "expected a mean <= 0.01"
+            f"expected a mean <= 0.01: {mistake(int(np.argmax(accepted)))}"
         )
     # The DLT refit on ~130 inliers gives a mean of ~26 px^2 here (see the linear_pnp
     # accuracy test; ~170 with the largest singular value as the scale); the pose of the
@@ -289,7 +443,7 @@ def test_ransac_noisy_with_outliers():
     if np.mean(errors) > 300.0:
         raise GradingFailure(
             f"the returned pose moves the true projections by {describe(errors)} px^2 in all "
-            "(mean over 5 problems expected below 300): refit the pose on all the inliers"
+            f"(mean over 5 problems expected below 300): {mistake(int(np.argmax(errors)))}"
         )
 
 
@@ -308,15 +462,18 @@ def test_ransac_threshold_is_the_reprojection_error_in_pixels():
     radius[near], radius[far] = rng.uniform(1.5, 1.8, 20), rng.uniform(2.3, 2.8, 20)
     diagonal = rng.choice([-1.0, 1.0], (1000, 2)) / np.sqrt(2.0)
     problem.x = problem.x_true + radius[:, None] * diagonal
-    _, _, inliers = ransac(problem, threshold=2.0)
+    C, R, inliers = ransac(problem, threshold=2.0)
     rejected, accepted = np.sum(~inliers[near]), np.sum(inliers[far])
     if rejected or accepted or not np.all(inliers[radius == 0]):
         raise GradingFailure(
             f"threshold=2: {rejected} of 20 correspondences 1.5-1.8 px from their projection "
             f"were rejected, {accepted} of 20 at 2.3-2.8 px (diagonally) were accepted, and "
-            f"{np.sum(~inliers[radius == 0])} of 960 exact ones rejected: compare the "
-            "Euclidean reprojection error in pixels, |pi(X) - x|, with the threshold "
-            "(not its square, nor each coordinate on its own)"
+            f"{np.sum(~inliers[radius == 0])} of 960 exact ones rejected: "
+            + (
+                inlier_rule_mistake(problem, C, R, inliers, 2.0)
+                or "compare the Euclidean reprojection error in pixels, |pi(X) - x|, with the "
+                "threshold"
+            )
         )
 
 
@@ -333,8 +490,11 @@ def test_ransac_points_behind_the_camera_are_outliers():
     if np.any(inliers[behind]):
         raise GradingFailure(
             f"{np.sum(inliers[behind])} of {behind.sum()} points behind the camera (with "
-            "zero reprojection error) were counted as inliers: a point with depth "
-            "r3 (X - C) <= 0 is an outlier whatever its reprojection error"
+            "zero reprojection error) were counted as inliers: "
+            + (
+                inlier_rule_mistake(problem, C, R, inliers, 1.0)
+                or "the inliers are not those within the threshold of the returned pose"
+            )
         )
     if not np.all(inliers[~behind]):
         raise GradingFailure(
@@ -366,12 +526,19 @@ def test_ransac_same_rng_same_result():
     # global generator is left alone: the samples must come from rng.
     _, key, position, *_ = np.random.get_state()  # noqa: NPY002 (the legacy global state)
     key = key.copy()
-    C_a, R_a, in_a = ransac(problem, rng=np.random.default_rng(7))
+    rng = np.random.default_rng(7)
+    state = rng.bit_generator.state
+    C_a, R_a, in_a = ransac(problem, rng=rng)
     _, key_after, position_after, *_ = np.random.get_state()  # noqa: NPY002
     if position_after != position or not np.array_equal(key_after, key):
         raise GradingFailure(
             "pnp_ransac drew from numpy's global generator (np.random.*): draw the samples "
             "with rng (rng.choice(n, 6, replace=False))"
+        )
+    if rng.bit_generator.state == state:
+        raise GradingFailure(
+            "pnp_ransac did not draw from the rng it was given (its state is unchanged): "
+            "draw the samples with rng, not with a generator of its own"
         )
     C_b, R_b, in_b = ransac(problem, rng=np.random.default_rng(7))
     if not (np.array_equal(in_a, in_b) and np.allclose(C_a, C_b) and np.allclose(R_a, R_b)):
@@ -408,6 +575,20 @@ def nonlinear(problem, C0, R0):
     return as_pose(pnp.nonlinear_pnp(problem.X, problem.x, problem.K, C0, R0), "nonlinear_pnp")
 
 
+def not_converged(problem, C, R) -> str:
+    """The hint when nonlinear_pnp's (C, R), a rotation, is not the least-squares pose: a
+    second call from it tells an early stop from a fixed point elsewhere."""
+    C2, R2 = nonlinear(problem, C, R)
+    moved = max(np.abs(R2 - R).max(), np.linalg.norm(C2 - C) / problem.scale)
+    if moved > 1e-9:
+        return (
+            "not converged: a second call, started from the pose it returned, moves it by "
+            f"{moved:.2e} (error {cost(problem, C, R):.8g} -> {cost(problem, C2, R2):.8g} px^2): "
+            "iterate until the steps vanish"
+        )
+    return "the pose does not minimise the sum of squared pixel reprojection errors"
+
+
 def cost(problem, C, R) -> float:
     """Sum of squared reprojection errors (px^2) of the observations."""
     return float(np.sum((project(problem.K, C, R, problem.X) - problem.x) ** 2))
@@ -437,13 +618,10 @@ def test_nonlinear_pnp_exact_from_a_perturbed_start():
                 f"seed {seed}: nonlinear_pnp returned its start (3 degrees and 0.3 units off) "
                 "unchanged"
             )
-        check_pose(
-            problem,
-            C,
-            R,
-            f"noise-free, start 3 degrees and 0.3 units off (seed {seed})",
-            otherwise="not converged: minimise the reprojection error until the steps vanish",
-        )
+        case = f"noise-free, start 3 degrees and 0.3 units off (seed {seed})"
+        if (why := quaternion_problem(R)) is not None:
+            raise GradingFailure(f"{case}: {why}")
+        check_pose(problem, C, R, case, otherwise=partial(not_converged, problem, C, R))
 
 
 @points(3)
@@ -460,10 +638,10 @@ def test_nonlinear_pnp_lowers_the_error_of_its_start_to_the_optimum():
             "it should go down"
         )
     if reached > best * (1 + 1e-6):
+        why = quaternion_problem(R) or not_converged(problem, C, R)
         raise GradingFailure(
             f"40 points, 1 px noise: the sum of squared reprojection errors is {reached:.8g} "
-            f"px^2 (start {start:.6g}) but the least-squares optimum is {best:.8g}: minimise "
-            "the pixel reprojection error to convergence"
+            f"px^2 (start {start:.6g}) but the least-squares optimum is {best:.8g}: {why}"
         )
 
 
@@ -473,17 +651,20 @@ def test_nonlinear_pnp_reaches_the_noise_floor():
     # in all (mean 6, std sqrt(12), a little more with 50 points as the projection is not
     # linear); the mean over 10 problems has std ~1.1, so we accept up to 12. A start 1
     # degree off moves them by thousands of px^2.
-    errors = []
+    errors, poses = [], []
     for seed in range(10):
         problem = pnp_problem(50, noise_px=1.0, seed=120 + seed)
         C, R = nonlinear(problem, *perturbed(problem, 1.0, 0.1, seed))
-        if (why := rotation_problem(R)) is not None:
-            raise GradingFailure(f"seed {seed}: {why}; build R from the normalised quaternion")
+        if (why := quaternion_problem(R)) is not None:
+            raise GradingFailure(f"seed {seed}: {why}")
         errors.append(true_projection_error_sq(problem, C, R))
+        poses.append((problem, C, R))
     if np.mean(errors) > 12.0:
+        worst = poses[int(np.argmax(errors))]
         raise GradingFailure(
             "50 points with 1 px noise: the refined pose moves the true projections by "
-            f"{describe(errors)} px^2 in all over 10 problems, expected a mean near 6 (below 12)"
+            f"{describe(errors)} px^2 in all over 10 problems, expected a mean near 6 (below "
+            f"12): {not_converged(*worst)}"
         )
 
 
@@ -493,12 +674,9 @@ def test_nonlinear_pnp_returns_a_rotation():
         problem = pnp_problem(30, noise_px=2.0, seed=130 + seed)
         C0, R0 = perturbed(problem, 5.0, 0.5, seed)
         _, R = nonlinear(problem, C0, R0)
-        why = rotation_problem(R)
+        why = quaternion_problem(R)
         if why is not None:
-            raise GradingFailure(
-                f"seed {seed}, 2 px noise: {why}; build R from the normalised quaternion "
-                "q / |q|, in the residual and for the returned R"
-            )
+            raise GradingFailure(f"seed {seed}, 2 px noise: {why}")
         if rotation_angle_deg(R, problem.R) > 2.0:
             raise GradingFailure(
                 f"seed {seed}: R is {rotation_angle_deg(R, problem.R):.2f} degrees from the "
