@@ -175,6 +175,17 @@ def test_the_makefile_and_readme_are_the_students(release):
         assert words not in readme.lower(), words
 
 
+def test_what_a_student_reads_never_points_at_the_reference(release):
+    # The stubs and the notebooks are what a student reads (what the commands print is
+    # checked by the tests below).
+    paths = [*release.glob("course/sfm/*.py"), *release.glob("notebooks/*.ipynb")]
+    assert len(paths) > 10
+    for path in paths:
+        text = path.read_text()
+        for words in ("--solutions", "COURSE_IMPL=solutions", "solutions/", "make_stubs"):
+            assert words not in text, (path.relative_to(release), words)
+
+
 # --- The release grades on its own ---------------------------------------------------
 
 

@@ -388,8 +388,12 @@ def render_all(out: Path | str = "figures", data_dir: Path | str = BUNDLED_DIR) 
     if missing:
         paragraphs.append(
             f"{len(missing)} of {len(modules)} modules are not rendered: their sections say "
-            "why. Implement the functions they name and run `course figures` again, or run "
-            "`course figures --solutions` for the reference's figures."
+            "why. Implement the functions they name and run `course figures` again"
+            + (
+                ", or run `course figures --solutions` for the reference's figures."
+                if impl.has_reference()
+                else "."
+            )
         )
     rows = [
         [m.title, m.status if m.status == RENDERED else f"{m.status}: {m.reason}",

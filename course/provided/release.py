@@ -309,6 +309,13 @@ def write_release(out: Path, force: bool = False, log=print) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     for name in COPIED:
         shutil.copytree(root / name, out / name, ignore=_ignore(root), dirs_exist_ok=True)
+    # The stubs' banner names the reference they were generated from: not in a release.
+    for package in impl.EXERCISE_PACKAGES:
+        for stub in sorted((out / "course" / package).glob("*.py")):
+            lines = stub.read_text().splitlines(keepends=True)
+            kept = [line for line in lines if not line.startswith("# (Generated from solutions/")]
+            if kept != lines:
+                stub.write_text("".join(kept))
     (out / "notebooks").mkdir()
     for notebook in sorted((root / "notebooks").glob("*.ipynb")):
         (out / "notebooks" / notebook.name).write_text(clear_notebook(notebook.read_text()))
