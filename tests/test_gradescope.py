@@ -143,7 +143,8 @@ def test_the_zip_has_gradescopes_layout_and_the_reference(bundle):
     with zipfile.ZipFile(bundle) as archive:
         setup = archive.read("setup.sh").decode()
     spec = re.search(r"^TORCH_SPEC \?= (\S+)", (ROOT / "Makefile").read_text(), re.M).group(1)
-    assert f'setup_torch.py" --quiet --spec "{spec}"' in setup
+    assert f'"$SETUP_TORCH" --quiet --spec "{spec}"' in setup
+    assert '--spec "torch>=2.1,<3"' in setup  # the range of pyproject.toml, if the pin fails
     assert (
         "apt-get install" in setup
         and "-m venv" in setup

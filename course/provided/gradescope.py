@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import secrets
 import subprocess
 import sys
@@ -61,10 +62,23 @@ if ! command -v python3 >/dev/null || ! python3 -c "import venv, ensurepip" 2>/d
 fi
 python3 -m venv "$ROOT/venv"
 "$ROOT/venv/bin/python" -m pip install --quiet --upgrade pip
-# torch first, pinned, as the course's Makefile does (a CPU build: there is no GPU).
-"$ROOT/venv/bin/python" "$SOURCE/course/provided/setup_torch.py" --quiet --spec "{torch}"
+# torch first, pinned, as the course's Makefile does (a CPU build: there is no GPU). Where
+# the pinned version has no wheel for this image's Python, the range the package declares.
+SETUP_TORCH="$SOURCE/course/provided/setup_torch.py"
+"$ROOT/venv/bin/python" "$SETUP_TORCH" --quiet --spec "{torch}" \
+    || "$ROOT/venv/bin/python" "$SETUP_TORCH" --quiet --spec "{torch_range}"
 "$ROOT/venv/bin/python" -m pip install --quiet "$SOURCE"
 """
+
+
+def _torch_range() -> str:
+    """The torch requirement that pyproject.toml declares, e.g. ``torch>=2.1,<3``."""
+    text = (impl.ROOT / "pyproject.toml").read_text()
+    match = re.search(r'^\s*"(torch[<>=!~][^"]*)"', text, re.M)
+    if match is None:
+        raise ValueError("pyproject.toml declares no torch requirement")
+    return match.group(1)
+
 
 RUN_AUTOGRADER = """\
 #!/usr/bin/env bash
@@ -165,7 +179,12 @@ def build_autograder(out: Path, case_seed: int | None = None, log=print) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.name + ".part")
     with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as archive:
-        _add_text(archive, "setup.sh", SETUP_SH.format(torch=torch_spec()), True)
+        _add_text(
+            archive,
+            "setup.sh",
+            SETUP_SH.format(torch=torch_spec(), torch_range=_torch_range()),
+            True,
+        )
         _add_text(archive, "run_autograder", RUN_AUTOGRADER.format(case_seed=seed), True)
         _add_text(archive, "README.md", README, False)
         for name in TREE:
