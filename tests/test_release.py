@@ -95,10 +95,9 @@ def release_texts(release: Path) -> dict[str, str]:
 
 
 # Solution lines that the autograder's tests or a notebook also use, on their own: a loop
-# header, a one-line helper, the projection of the singular values that the tests build E with.
+# header and a one-line helper, too generic to give a solution away.
 SHARED_WITH_THE_TESTS = {
     "k = int(np.argmax(distance))",
-    "return U @ np.diag([1.0, 1.0, 0.0]) @ Vt",
     "for (i, j), pm in pairs.items()",
 }
 
