@@ -537,8 +537,8 @@ def test_ransac_same_rng_same_result():
         )
     if rng.bit_generator.state == state:
         raise GradingFailure(
-            "pnp_ransac did not draw from the rng it was given (its state is unchanged): "
-            "draw the samples with rng, not with a generator of its own"
+            "pnp_ransac left the state of its rng unchanged, so its samples came from "
+            "elsewhere: draw them with rng, not with a generator of its own"
         )
     C_b, R_b, in_b = ransac(problem, rng=np.random.default_rng(7))
     if not (np.array_equal(in_a, in_b) and np.allclose(C_a, C_b) and np.allclose(R_a, R_b)):

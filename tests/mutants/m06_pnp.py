@@ -166,7 +166,7 @@ MUTANTS = [
         function="pnp_ransac",
         find="    rng = check_rng(rng)\n",
         replace="    rng = np.random.default_rng()\n",
-        phrase="did not draw from the rng it was given",
+        phrase="left the state of its rng unchanged",
         mistake="samples drawn from a fresh generator instead of rng",
     ),
     Mutant(
