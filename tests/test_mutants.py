@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.mutants import MUTANTS
+from tests.mutants import CLAIMS, MUTANTS
 from tests.mutants.run import detail_lines, grade_all, grade_mutant, mutated_source, score_table
 
 from .helpers import ROOT
@@ -35,6 +35,17 @@ def test_every_module_has_rows_and_phrases_are_distinct():
             assert other == phrase or phrase not in other, (phrase, other)
 
 
+def test_every_mistake_the_readme_names_has_rows():
+    readme = (ROOT / "README.md").read_text()
+    start = readme.index("Tests are written against the usual mistakes and name them:")
+    sentence = " ".join(readme[start:].split(":", 1)[1].split(". ", 1)[0].split())
+    claims = sentence.split(", ")
+    assert sorted(claims) == sorted(CLAIMS), set(claims) ^ set(CLAIMS)
+    ids = {m.id for m in MUTANTS}
+    for claim, rows in CLAIMS.items():
+        assert rows and set(rows) <= ids, (claim, set(rows) - ids)
+
+
 @pytest.fixture(scope="module")
 def outcomes():
     return grade_all(MUTANTS, ROOT, jobs=2)
@@ -53,7 +64,7 @@ def test_every_mutant_loses_points_and_is_named(outcomes, capsys):
     assert not bad, "\n".join(bad)
 
 
-@pytest.mark.parametrize("mutant_id", ["squared-sampson", "unnormalised-quaternion"])
+@pytest.mark.parametrize("mutant_id", ["squared-sampson", "nlpnp-quaternion-not-normalised"])
 def test_a_bug_costs_points_once(mutant_id):
     (mutant,) = [m for m in MUTANTS if m.id == mutant_id]
     outcome = grade_mutant(mutant, ROOT, scope="all")

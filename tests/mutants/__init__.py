@@ -51,3 +51,41 @@ def _collect() -> list[Mutant]:
 
 
 MUTANTS: list[Mutant] = _collect()
+
+# What the README's "How the autograder grades" says the tests name, item by item, and
+# the rows that prove it (tests/test_mutants.py checks the two agree).
+CLAIMS: dict[str, tuple[str, ...]] = {
+    "no Hartley normalisation": ("no-hartley",),
+    "the normalisation not undone": ("normalisation-not-undone",),
+    "a missing rank-2 step": ("no-rank-2",),
+    "the squared or one-sided Sampson error": ("squared-sampson", "one-sided-sampson"),
+    "`F^T` for `F`": ("F-transposed", "lines-F-transposed"),
+    "no refit on the inliers": ("no-refit", "pnp-ransac-no-refit"),
+    "a threshold on the wrong quantity": (
+        "threshold-on-squared-distance",
+        "pnp-threshold-on-squared-error",
+        "pnp-threshold-per-coordinate",
+    ),
+    "too few RANSAC samples": ("too-few-samples", "pnp-ransac-too-few-samples"),
+    "the translation taken for the camera centre": (
+        "translation-for-centre",
+        "pnp-t-for-C",
+        "pipeline-translation-for-centre",
+    ),
+    "`R^T` for `R`": ("R-transposed", "pnp-R-transposed", "pipeline-rotation-transposed"),
+    "`det(R) = -1`": ("no-det-fix", "pnp-no-sign-fix"),
+    "cheirality tested in one camera only": (
+        "cheirality-camera-1-only",
+        "cheirality-camera-2-only",
+    ),
+    "a rotation that is not orthonormal": ("pnp-not-orthonormal", "ba-rotation-added"),
+    "a quaternion not normalised": ("nlpnp-quaternion-not-normalised",),
+    "an error in one view only": ("nt-view-1-only", "nt-view-2-only"),
+    "a wrong Jacobian sign": (
+        "nt-jacobian-sign",
+        "ba-jacobian-centre-sign",
+        "ba-jacobian-rotation-sign",
+    ),
+    "a missing scale gauge": ("ba-no-scale-gauge",),
+    "an input array changed in place": ("modifies-input",),
+}
