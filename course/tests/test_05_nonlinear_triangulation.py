@@ -98,17 +98,24 @@ def diagnose(problem, X0, X) -> str:
             return (
                 f"view {a} is fitted exactly but view {b} is not: minimise the error in both views"
             )
-    finite = np.all(np.isfinite(X), axis=1)
-    worse = ~finite | (e1 + e2 > (s1 + s2) * (1 + 1e-9) + 1e-12)
+    # A point that ends 1000 times as far from camera 1 as it started ran off along its
+    # ray (its error there can be a little lower than at a far start): as bad as worse.
+    with np.errstate(invalid="ignore", over="ignore"):
+        ratio = np.linalg.norm(X - problem.C1, axis=1) / np.linalg.norm(X0 - problem.C1, axis=1)
+    ran_off = ~np.all(np.isfinite(X), axis=1) | ~(ratio <= 1e3)
+    worse = ran_off | (e1 + e2 > (s1 + s2) * (1 + 1e-9) + 1e-12)
     if worse.any() and first_step_uphill(problem, X0):
         return (
             "its first step (max_iters=1) moves the points uphill from X0, along +J^T r: "
             "check the signs of J and r, with r = projection - observation and J = dr/dX"
         )
     if worse.any():
+        off = ""
+        if ran_off.any():
+            off = f" or ran off to {np.nanmax(ratio):.2g} times their start's distance"
         return (
             f"{worse.sum()} of {len(X)} points end with a larger reprojection error than they "
-            "started with: accept a step only for the points whose error it lowers"
+            f"started with{off}: accept a step only for the points whose error it lowers"
         )
     again = as_array(
         nt.nonlinear_triangulation(
