@@ -9,7 +9,7 @@ import pytest
 
 from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.geometry import to_homogeneous
-from data_synthetic.scenes import random_intrinsics, sampson_error_px, two_view_problem
+from data_synthetic.scenes import case_rng, random_intrinsics, sampson_error_px, two_view_problem
 
 from .common import as_array, describe, matrix_distance_up_to_scale
 
@@ -59,7 +59,7 @@ def named_mistake(F: np.ndarray, problem, tolerance_px: float) -> str:
 
 @points(2)
 def test_normalize_points_centroid_and_mean_distance():
-    rng = np.random.default_rng(0)
+    rng = case_rng(0)
     x = rng.normal([400.0, 300.0], [150.0, 60.0], size=(50, 2))
     x_n, _ = fm.normalize_points(x)
     x_n = as_array(x_n, "x_n", (50, 2))
@@ -83,7 +83,7 @@ def test_normalize_points_centroid_and_mean_distance():
 
 @points(1)
 def test_normalize_points_T_maps_the_pixels():
-    rng = np.random.default_rng(1)
+    rng = case_rng(1)
     x = rng.uniform([0, 0], [800, 600], size=(20, 2))
     x_n, T = fm.normalize_points(x)
     T = as_array(T, "T", (3, 3))
@@ -110,7 +110,7 @@ def test_normalize_points_bad_input():
 @pytest.mark.parametrize("n_points", [8, 100])
 def test_estimate_exact_on_noise_free_matches(n_points):
     for seed in SEEDS:
-        K = random_intrinsics(np.random.default_rng(seed))
+        K = random_intrinsics(case_rng(seed))
         problem = two_view_problem(n_points, K=K, seed=seed)
         F = estimate(problem.x1, problem.x2)
         error = matrix_distance_up_to_scale(F, problem.F)
@@ -146,7 +146,7 @@ def test_estimate_has_unit_norm():
 @points(1)
 def test_estimate_does_not_depend_on_match_order():
     problem = two_view_problem(40, noise_px=1.0, seed=5)
-    order = np.random.default_rng(0).permutation(40)
+    order = case_rng(0).permutation(40)
     F = estimate(problem.x1, problem.x2)
     F_shuffled = estimate(problem.x1[order], problem.x2[order])
     if matrix_distance_up_to_scale(F, F_shuffled) > 1e-8:
@@ -184,7 +184,7 @@ def test_estimate_accuracy_on_noisy_matches():
     # error is several times larger.
     errors = []
     for seed in range(10):
-        K = random_intrinsics(np.random.default_rng(seed))
+        K = random_intrinsics(case_rng(seed))
         problem = two_view_problem(100, K=K, noise_px=1.0, seed=100 + seed)
         F = estimate(problem.x1, problem.x2)
         errors.append(median_error_px(F, problem))

@@ -9,7 +9,7 @@ import pytest
 from scipy import stats
 
 from course.grader import GradingFailure, earlier_module, exercise, expect_value_error
-from data_synthetic.scenes import sampson_error_px, two_view_problem
+from data_synthetic.scenes import case_rng, sampson_error_px, two_view_problem
 
 from .common import as_array, describe, matrix_distance_up_to_scale
 
@@ -115,19 +115,30 @@ def test_F_is_refit_on_all_inliers():
 
 @points(1)
 def test_same_rng_same_result():
-    # Few samples at 50% outliers: the result depends on which samples are drawn, so two
-    # runs agree only when both draw them from the rng they were given.
     problem = two_view_problem(100, noise_px=1.0, outlier_fraction=0.5, seed=50)
+    # The samples must come from the rng given: its state moves on.
+    rng = case_rng(7)
+    before = rng.bit_generator.state
+    run(problem, rng=rng)
+    if rng.bit_generator.state == before:
+        raise GradingFailure(
+            "get_inliers_ransac did not use the Generator it was given (its state is "
+            "unchanged): draw samples with rng"
+        )
+    # Few samples at 50% outliers: the result depends on which samples are drawn, so two
+    # runs agree only when both draw them from equal rngs. (Both may raise ValueError,
+    # finding no 8 inliers in 3 samples: then they must say the same.)
     outcomes = []
     for _ in range(2):
         try:
-            outcomes.append(run(problem, rng=np.random.default_rng(7), max_iters=3))
-        except ValueError as error:  # no 8 inliers in 3 samples: the same both times?
+            outcomes.append(run(problem, rng=case_rng(7), max_iters=3))
+        except ValueError as error:
             outcomes.append((None, str(error)))
     (F_a, in_a), (F_b, in_b) = outcomes
-    if F_a is None and F_b is None and in_a == in_b:
-        raise GradingFailure(f"3 samples with rng=default_rng(7) raised ValueError: {in_a}")
-    if F_a is None or F_b is None or not (np.array_equal(in_a, in_b) and np.allclose(F_a, F_b)):
+    same = (F_a is None and F_b is None and in_a == in_b) or (
+        F_a is not None and F_b is not None and np.array_equal(in_a, in_b) and np.allclose(F_a, F_b)
+    )
+    if not same:
         raise GradingFailure(
             "two runs with the same rng gave different results: draw samples with rng"
         )
@@ -136,18 +147,22 @@ def test_same_rng_same_result():
 
 @points(2)
 def test_half_outliers():
-    # 50% outliers need about 1800 samples for 99.9% confidence (w^8 = 1/256).
+    # 50% outliers need about 1800 samples for 99.9% confidence (w^8 = 1/256). Not every
+    # all-inlier sample of noisy points gives a good F (Chum et al. 2003), so even a correct
+    # RANSAC ends on a poor hypothesis in a few percent of such problems (the reference:
+    # about 3% of 600 problems): the median of 5 problems allows two of them. Too few
+    # samples fail nearly every problem.
     recalls, accepted = [], []
-    for seed in range(3):
+    for seed in range(5):
         problem = two_view_problem(300, noise_px=0.5, outlier_fraction=0.5, seed=60 + seed)
         _, inliers = run(problem, threshold=2.0, rng=seed)
         recalls.append(np.mean(inliers[~problem.is_outlier]))
         accepted.append(np.mean(inliers[problem.is_outlier]))
-    if np.mean(recalls) < 0.95 or np.mean(accepted) > 0.03:
+    if np.median(recalls) < 0.95 or np.median(accepted) > 0.03:
         raise GradingFailure(
-            f"with 50% outliers: recall {describe(recalls)} (expected a mean >= 0.95), outliers "
-            f"accepted {describe(accepted)} (expected a mean <= 0.03); does the loop draw "
-            "enough samples?"
+            f"with 50% outliers: recall {describe(recalls)} (expected a median >= 0.95), "
+            f"outliers accepted {describe(accepted)} (expected a median <= 0.03); does the "
+            "loop draw enough samples?"
         )
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.geometry import skew
-from data_synthetic.scenes import random_intrinsics, two_view_problem
+from data_synthetic.scenes import case_rng, random_intrinsics, two_view_problem
 
 from .common import as_array, matrix_distance_up_to_scale
 
@@ -36,7 +36,7 @@ def true_essential(C: np.ndarray, R: np.ndarray) -> np.ndarray:
 
 def noisy(matrix: np.ndarray, seed: int, level: float = 1e-2) -> np.ndarray:
     """``matrix`` plus Gaussian noise of ``level`` times its norm: rank 3, like an estimate."""
-    rng = np.random.default_rng(seed)
+    rng = case_rng(seed)
     return matrix + level * np.linalg.norm(matrix) * rng.normal(size=(3, 3))
 
 
@@ -81,7 +81,7 @@ def test_E_from_the_true_F_is_the_true_E():
     for seed in SEEDS:
         # random_intrinsics has fx != fy and an off-centre principal point, so K^T F K,
         # K F K^T and K^-T F K^-1 all differ.
-        K = random_intrinsics(np.random.default_rng(seed))
+        K = random_intrinsics(case_rng(seed))
         problem = two_view_problem(20, K=K, seed=seed)
         E_true = true_essential(*relative_pose(problem))
         E = compute_E(problem.F, K)

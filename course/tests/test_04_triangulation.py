@@ -10,7 +10,7 @@ import pytest
 
 from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.geometry import depth, project, projection_matrix, rotation_from_quaternion
-from data_synthetic.scenes import random_pixels, two_view_problem
+from data_synthetic.scenes import case_rng, random_pixels, two_view_problem
 
 from .common import as_array, describe
 
@@ -161,7 +161,7 @@ def test_one_match_and_the_order_of_matches():
     one = triangulate(p.K1, p.C1, p.R1, p.C2, p.R2, p.x1[:1], p.x2[:1])
     if not np.allclose(one, p.X[:1], rtol=1e-6, atol=1e-6):
         raise GradingFailure(f"one match triangulates to {one[0]}, expected {p.X[0]}")
-    order = np.random.default_rng(0).permutation(30)
+    order = case_rng(0).permutation(30)
     X = triangulate(p.K1, p.C1, p.R1, p.C2, p.R2, p.x1, p.x2)
     X_shuffled = triangulate(p.K1, p.C1, p.R1, p.C2, p.R2, p.x1[order], p.x2[order])
     if not np.allclose(X_shuffled, X[order], rtol=1e-9, atol=1e-9):
@@ -288,7 +288,7 @@ def test_picks_the_true_pose_among_the_four():
         p = two_view_problem(100, noise_px=1.0, seed=300 + seed)
         K, C, R, _ = relative_scene(p)
         Cs, Rs = four_candidates(C, R)
-        order = np.random.default_rng(seed).permutation(4)  # the true pose anywhere
+        order = case_rng(seed).permutation(4)  # the true pose anywhere
         Cs, Rs = Cs[order], Rs[order]
         Xs = [
             grader_triangulation(K, ORIGIN, IDENTITY, c, r, p.x1, p.x2)
@@ -332,7 +332,7 @@ def one_sided_case(seed: int, camera: int):
     K, C, R, X = relative_scene(two_view_problem(300, seed=seed))
     Cs, Rs = four_candidates(C, R)
     x1, x2 = project(K, ORIGIN, IDENTITY, X), project(K, C, R, X)
-    rng = np.random.default_rng(seed)
+    rng = case_rng(seed)
     w1, w2 = random_pixels(rng, 3000, (800, 600)), random_pixels(rng, 3000, (800, 600))
     true_w = grader_triangulation(K, ORIGIN, IDENTITY, C, R, w1, w2)
     behind_both = (true_w[:, 2] < 0) & (depth(C, R, true_w) < 0)
@@ -400,7 +400,7 @@ def test_cheirality_in_one_camera_is_not_enough(camera):
 def test_depth_is_r3_times_X_minus_C():
     # Random candidates (rotations far from I, centres far from 0) and random points, so
     # that every way of getting the depth wrong picks another candidate somewhere.
-    rng = np.random.default_rng(4)
+    rng = case_rng(4)
     wrong_rules = {
         "the depth in camera 2 taken as r3 . X (C not subtracted)": lambda C, R, X: (
             (X[:, 2] > 0) & (X @ R[2] > 0)
@@ -493,7 +493,7 @@ def test_disambiguate_bad_input_ties_and_degenerate_cases():
 
 def point_in_front_of_both(C, R) -> np.ndarray:
     """A point in front of camera 1 (at the origin) and of camera 2 (C, R)."""
-    rng = np.random.default_rng(0)
+    rng = case_rng(0)
     candidates = rng.normal(0.0, 5.0, (2000, 3))
     ok = (candidates[:, 2] > 0) & (depth(C, R, candidates) > 0)
     return candidates[np.argmax(ok)]

@@ -15,7 +15,7 @@ from scipy.optimize import least_squares
 
 from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.geometry import project
-from data_synthetic.scenes import two_view_problem
+from data_synthetic.scenes import case_rng, two_view_problem
 
 from .common import as_array, describe
 
@@ -170,7 +170,7 @@ def test_recovers_the_true_points_from_a_perturbed_start():
     # On noise-free pixels the true point has zero reprojection error, the global minimum.
     for seed in (0, 1):
         problem = two_view_problem(100, seed=seed)
-        X0 = problem.X + np.random.default_rng(seed).normal(0.0, 0.05, problem.X.shape)
+        X0 = problem.X + case_rng(seed).normal(0.0, 0.05, problem.X.shape)
         check_exact(problem, X0, f"noise-free pixels, X0 = truth + 5 cm (seed {seed})")
 
 
@@ -179,7 +179,7 @@ def test_converges_from_a_distant_start():
     # Starts 0.4 units (~7% of the depth, tens of px) off: Gauss-Newton needs several
     # iterations, so this fails when the loop stops early.
     problem = two_view_problem(100, seed=2)
-    X0 = problem.X + np.random.default_rng(2).normal(0.0, 0.4, problem.X.shape)
+    X0 = problem.X + case_rng(2).normal(0.0, 0.4, problem.X.shape)
     check_exact(problem, X0, "noise-free pixels, X0 = truth + 0.4 units")
 
 
@@ -190,7 +190,7 @@ def test_reaches_the_noise_floor_from_a_poor_start():
     # has std sqrt(2 / 300) = 0.08, so we accept 0.6 to 1.4 px^2 (5 std). The start
     # (truth + 5 cm) is ~10 px off in each view.
     problem = two_view_problem(300, noise_px=1.0, seed=3)
-    X0 = problem.X + np.random.default_rng(3).normal(0.0, 0.05, problem.X.shape)
+    X0 = problem.X + case_rng(3).normal(0.0, 0.05, problem.X.shape)
     X = refine(problem, X0)
     e1, e2 = view_errors(problem, X)
     s1, s2 = view_errors(problem, X0)
@@ -209,7 +209,7 @@ def test_never_raises_a_points_error():
     # Each point is its own least-squares problem: a step that lowers the total error can
     # still raise some points' errors, so steps are accepted (and damped) point by point.
     problem = two_view_problem(300, noise_px=1.0, seed=4)
-    rng = np.random.default_rng(4)
+    rng = case_rng(4)
     X_lin = dlt(problem)
     for case, X0 in (
         ("the linear (DLT) start", X_lin),
@@ -237,7 +237,7 @@ def test_reaches_the_least_squares_optimum():
     # starts. Near the minimum the cost is flat, so the points are compared to 1e-6 of
     # their depth and the costs to 1e-6 relative.
     problem = two_view_problem(8, noise_px=1.0, seed=5)
-    X0 = dlt(problem) + np.random.default_rng(5).normal(0.0, 0.03, (8, 3))
+    X0 = dlt(problem) + case_rng(5).normal(0.0, 0.03, (8, 3))
     X = refine(problem, X0)
     cost = sum(view_errors(problem, X))
     for i in range(len(X0)):  # the reference optimum, one point at a time
@@ -268,7 +268,7 @@ def test_far_starts_do_not_hold_back_the_others():
     # step acceptance per point let every point converge; one damping factor for the
     # whole batch stalls the far ones (or the near ones).
     problem = two_view_problem(100, seed=8)
-    rng = np.random.default_rng(8)
+    rng = case_rng(8)
     X0 = problem.X + rng.normal(0.0, 0.05, problem.X.shape)
     far = np.arange(100) % 2 == 0
     X0[far] = problem.C1 + (X0[far] - problem.C1) * rng.uniform(3.0, 30.0, (50, 1))
@@ -289,7 +289,7 @@ def test_a_start_behind_a_camera_is_refined_not_rejected():
     # every point and tests cheirality afterwards (module 4). X0 mirrored through camera
     # 1's centre is behind it and projects to the same pixel in image 1.
     problem = two_view_problem(20, seed=6)
-    X0 = problem.X + np.random.default_rng(6).normal(0.0, 0.05, problem.X.shape)
+    X0 = problem.X + case_rng(6).normal(0.0, 0.05, problem.X.shape)
     behind = np.arange(20) < 3
     X0[behind] = 2 * problem.C1 - problem.X[behind]
     try:

@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.geometry import depth, look_at, project, rotation_angle_deg
-from data_synthetic.scenes import multi_view_scene, place_outliers, random_intrinsics
+from data_synthetic.scenes import case_rng, multi_view_scene, place_outliers, random_intrinsics
 
 from .common import as_array, describe
 
@@ -45,7 +45,7 @@ class PnPProblem:
 
 def pnp_problem(n, *, noise_px=0.0, outlier_fraction=0.0, seed=0) -> PnPProblem:
     """One camera about 8 units from n points in a 4 x 4 x 4 box around the origin."""
-    rng = np.random.default_rng(seed)
+    rng = case_rng(seed)
     K = random_intrinsics(rng, *IMAGE_SIZE)
     azimuth, elevation = rng.uniform(0, 2 * np.pi), rng.uniform(-0.6, 0.6)
     C = 8.0 * np.array(
@@ -456,7 +456,7 @@ def test_ransac_threshold_is_the_reprojection_error_in_pixels():
     # squared error (1.41 px) rejects the first group; a test per coordinate (|du| and
     # |dv| <= 2) or the max-norm accepts the second.
     problem = pnp_problem(1000, seed=50)
-    rng = np.random.default_rng(50)
+    rng = case_rng(50)
     near, far = np.arange(1000) < 20, (np.arange(1000) >= 20) & (np.arange(1000) < 40)
     radius = np.zeros(1000)
     radius[near], radius[far] = rng.uniform(1.5, 1.8, 20), rng.uniform(2.3, 2.8, 20)
@@ -526,7 +526,7 @@ def test_ransac_same_rng_same_result():
     # global generator is left alone: the samples must come from rng.
     _, key, position, *_ = np.random.get_state()  # noqa: NPY002 (the legacy global state)
     key = key.copy()
-    rng = np.random.default_rng(7)
+    rng = case_rng(7)
     state = rng.bit_generator.state
     C_a, R_a, in_a = ransac(problem, rng=rng)
     _, key_after, position_after, *_ = np.random.get_state()  # noqa: NPY002
@@ -540,7 +540,7 @@ def test_ransac_same_rng_same_result():
             "pnp_ransac left the state of its rng unchanged, so its samples came from "
             "elsewhere: draw them with rng, not with a generator of its own"
         )
-    C_b, R_b, in_b = ransac(problem, rng=np.random.default_rng(7))
+    C_b, R_b, in_b = ransac(problem, rng=case_rng(7))
     if not (np.array_equal(in_a, in_b) and np.allclose(C_a, C_b) and np.allclose(R_a, R_b)):
         raise GradingFailure(
             "two runs with the same rng gave different results: draw the samples with rng"
@@ -564,7 +564,7 @@ def test_ransac_bad_input():
 
 def perturbed(problem, degrees: float, distance: float, seed: int):
     """The true pose turned by ``degrees`` about a random axis and moved by ``distance``."""
-    rng = np.random.default_rng(seed)
+    rng = case_rng(seed)
     axis = rng.normal(size=3)
     turn = Rotation.from_rotvec(np.radians(degrees) * axis / np.linalg.norm(axis)).as_matrix()
     shift = rng.normal(size=3)

@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.geometry import project, rotation_angle_deg
-from data_synthetic.scenes import multi_view_scene
+from data_synthetic.scenes import case_rng, multi_view_scene
 
 from .common import as_array, describe
 
@@ -33,7 +33,7 @@ def perturbed_start(scene, seed: int, rotation_deg=1.0, centre=0.1, point=0.05):
     The scenes are about 8 units across and 8 units from the cameras, so the default errors
     move the projections by about 10 px.
     """
-    rng = np.random.default_rng(seed)
+    rng = case_rng(seed)
     n = len(scene.Cs)
     Cs = scene.Cs + rng.normal(0.0, centre, (n, 3))
     Rs = Rotation.from_rotvec(rng.normal(0.0, np.radians(rotation_deg), (n, 3))).as_matrix()
@@ -246,7 +246,7 @@ def test_visibility_matrix_of_a_scene_and_duplicates():
             "entries of V are wrong"
         )
     # The same observations listed twice, in another order, give the same matrix.
-    order = np.random.default_rng(0).permutation(2 * len(scene.camera_idx))
+    order = case_rng(0).permutation(2 * len(scene.camera_idx))
     twice = ba.build_visibility_matrix(
         np.tile(scene.camera_idx, 2)[order], np.tile(scene.point_idx, 2)[order], n_cameras, n_points
     )

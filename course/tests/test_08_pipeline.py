@@ -26,7 +26,7 @@ from course.provided.alignment import pose_errors, robust_umeyama, scene_size
 from course.provided.geometry import depth, project
 from course.provided.reconstruction import Reconstruction, StageRecord
 from course.provided.sfm_dataset import load_sfm_dataset, write_sfm_dataset
-from data_synthetic.scenes import multi_view_scene, sampson_error_px, two_view_problem
+from data_synthetic.scenes import case_rng, multi_view_scene, sampson_error_px, two_view_problem
 
 from .common import describe
 
@@ -550,7 +550,7 @@ def test_reconstruction_fields_are_consistent():
 @points(1)
 def test_same_seed_same_reconstruction():
     c = case("small")
-    rng = np.random.default_rng(7)
+    rng = case_rng(7)
     state = rng.bit_generator.state
     pipeline.ransac_on_all_pairs(c.dataset, rng=rng)
     if rng.bit_generator.state == state:

@@ -46,6 +46,36 @@ def truncated_cost(distances: np.ndarray, threshold: float) -> float:
     return float(np.sum(np.minimum(distances, threshold) ** 2))
 
 
+# BEGIN SOLUTION
+def _local_optimisation(x1, x2, inliers, cost, threshold):
+    """Refits that lower the MSAC score, from a wide inlier band to the threshold:
+    ``(inliers, cost)`` of the best.
+
+    An all-inlier sample of noisy points can still give a poor F away from the sample,
+    whose inliers then cover only part of the image (LO-RANSAC, Chum, Matas & Kittler
+    2003). A refit on the matches within a wider band reaches the rest, and narrowing the
+    band back to the threshold drops the outliers it took in.
+    """
+    F = None
+    for band in (4.0, 2.0, 1.0, 1.0, 1.0):
+        if F is not None:
+            candidates = sampson_distance(F, x1, x2) <= band * threshold
+        else:
+            candidates = inliers
+        if candidates.sum() < SAMPLE_SIZE:
+            break
+        try:
+            F = estimate_fundamental_matrix(x1[candidates], x2[candidates])
+        except ValueError:
+            break
+        distances = sampson_distance(F, x1, x2)
+        refit_cost = truncated_cost(distances, threshold)
+        if refit_cost < cost:
+            inliers, cost = distances <= threshold, refit_cost
+    return inliers, cost
+
+
+# END SOLUTION
 def get_inliers_ransac(
     x1: np.ndarray,
     x2: np.ndarray,
@@ -100,6 +130,7 @@ def get_inliers_ransac(
         cost = truncated_cost(distances, threshold)
         if cost < best_cost:
             best, best_cost = distances <= threshold, cost
+            best, best_cost = _local_optimisation(x1, x2, best, best_cost, threshold)
             needed = iterations_needed(best.mean(), confidence)
 
     if best.sum() < SAMPLE_SIZE:
