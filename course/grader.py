@@ -93,9 +93,11 @@ def _track(function, name: str, path: str, module: int | None):
     @functools.wraps(function)
     def tracked(*args, **kwargs):
         if (path, name) in _HUNG:
-            raise GradingFailure(
+            hung = GradingFailure(
                 f"{name} did not return within {_HUNG[path, name]:g} s in an earlier test"
             )
+            hung.course_origin = (name, path, module)
+            raise hung
         watched = []
         if _PROTECTED:
             names = parameters + [f"argument {i + 1}" for i in range(len(args))]
@@ -114,7 +116,11 @@ def _track(function, name: str, path: str, module: int | None):
                 except AttributeError:  # an exception type without a __dict__
                     pass
             raise
-        _changed_in_place(function, display, args, kwargs, watched)
+        try:
+            _changed_in_place(function, display, args, kwargs, watched)
+        except GradingFailure as error:
+            error.course_origin = (name, path, module)
+            raise
         return result
 
     tracked.course_tracked = True

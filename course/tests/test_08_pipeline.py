@@ -597,13 +597,19 @@ def test_bad_input():
 # ----------------------------------------------------------------------------- integration
 
 
+_ORIGIN: dict = {}  # the module of the function the last chain's exception left
+
+
 def _chain_problem(reconstruct_function) -> str | None:
     """What goes wrong when ``reconstruct_function`` runs on the noisy case, or None."""
     c = case("noisy")
+    _ORIGIN.clear()
     try:
         rec = reconstruct_function(c.dataset, rng=0, progress=False)
     except Exception as error:
         origin = getattr(error, "course_origin", None)
+        if origin is not None:
+            _ORIGIN["module"] = origin[2]
         where = f" in `{origin[0]}` ({origin[1]})" if origin else ""
         if isinstance(error, NotImplementedError):
             if origin is None or origin[2] == 8:
@@ -654,6 +660,11 @@ def test_integration_your_whole_chain():
             continue
         if k == 0:
             raise GradingFailure(f"your pipeline fails with the reference modules 1-7: {problem}")
+        # An exception that left a function of an earlier module (e.g. module 1's, called by
+        # your RANSAC) breaks in that module.
+        origin = _ORIGIN.get("module")
+        if origin is not None and origin < k:
+            k = origin
         name = next(name for n, name in earlier if n == k)
         path = impl.exercise_file(name, "course").relative_to(impl.ROOT)
         raise GradingFailure(f"your whole chain breaks in module {k} ({path}): {problem}")
