@@ -150,7 +150,7 @@ def test_half_outliers():
     # 50% outliers need about 1800 samples for 99.9% confidence (w^8 = 1/256). Not every
     # all-inlier sample of noisy points gives a good F (Chum et al. 2003), so even a correct
     # RANSAC ends on a poor hypothesis in a few percent of such problems (the reference:
-    # about 3% of 600 problems): the median of 5 problems allows two of them. Too few
+    # 26 of 600 problems drawn with other case seeds, 4.3%): the median of 5 problems allows two of them. Too few
     # samples fail nearly every problem.
     recalls, accepted = [], []
     for seed in range(5):
