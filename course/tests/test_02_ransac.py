@@ -150,8 +150,9 @@ def test_half_outliers():
     # 50% outliers need about 1800 samples for 99.9% confidence (w^8 = 1/256). Not every
     # all-inlier sample of noisy points gives a good F (Chum et al. 2003), so even a correct
     # RANSAC ends on a poor hypothesis in a few percent of such problems (the reference:
-    # 26 of 600 problems drawn with other case seeds, 4.3%): the median of 5 problems allows two of them. Too few
-    # samples fail nearly every problem.
+    # 26 of 600 problems drawn with other case seeds, 4.3%): the median of 5 problems
+    # allows two of them (a correct RANSAC then fails with probability below 1e-3). Too
+    # few samples fail nearly every problem.
     recalls, accepted = [], []
     for seed in range(5):
         problem = two_view_problem(300, noise_px=0.5, outlier_fraction=0.5, seed=60 + seed)
