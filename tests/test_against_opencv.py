@@ -1,7 +1,9 @@
 """The reference agrees with OpenCV wherever both implement the same algorithm.
 
 Tolerances are rounding-level: these are the same linear systems and the same optimum,
-so anything larger than a few ulps of the problem's scale is a difference of method.
+so anything larger than a few ulps of the problem's scale is a difference of method. The
+one exception is the pose along the flattest direction of the PnP minimum, which each
+solver leaves where it stops: there the two must reach the same cost.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
-from course.provided.geometry import projection_matrix, rotation_angle_deg
+from course.provided.geometry import project, projection_matrix, rotation_angle_deg
 from data_synthetic.scenes import two_view_problem
 from solutions.sfm.fundamental import estimate_fundamental_matrix, sampson_distance
 from solutions.sfm.pnp import linear_pnp, nonlinear_pnp
@@ -56,5 +58,15 @@ def test_nonlinear_pnp_reaches_opencvs_optimum(problem):
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 200, 1e-15)
     rvec, tvec = cv2.solvePnPRefineLM(p.X, p.x2, p.K2, None, rvec, tvec, criteria=criteria)
     R_cv = cv2.Rodrigues(rvec)[0]
-    assert rotation_angle_deg(R, R_cv) < 1e-6
-    np.testing.assert_allclose(C, -R_cv.T @ tvec.ravel(), atol=1e-6 * np.abs(p.C2).max())
+    C_cv = -R_cv.T @ tvec.ravel()
+    # The same optimum: our cost is OpenCV's, or lower, to rounding.
+    cost = np.sum((project(p.K2, C, R, p.X) - p.x2) ** 2)
+    cost_cv = np.sum((project(p.K2, C_cv, R_cv, p.X) - p.x2) ** 2)
+    assert cost <= cost_cv * (1 + 1e-10), (cost, cost_cv)
+    # The pose along the minimum's flattest direction (a rotation traded against a shift
+    # of the centre) is set only to where the two solvers stop; 1 px of noise on 200
+    # points leaves the pose uncertain by about sigma / (f sqrt N) ~ 0.004 deg, and the
+    # two must agree to a small fraction of that (measured with OpenCV 5.1: 0 to 1.7e-6
+    # deg on these three problems).
+    assert rotation_angle_deg(R, R_cv) < 1e-4
+    np.testing.assert_allclose(C, C_cv, atol=1e-6 * np.abs(p.C2).max())
