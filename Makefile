@@ -30,8 +30,9 @@ demo: setup
 test: setup
 	$(BIN)/python -m pytest tests
 
+# Ends on the score: failing tests are part of a score (pytest's exit 1), not an error of make.
 grade: setup
-	$(BIN)/course grade
+	@$(BIN)/course grade || [ $$? -eq 1 ]
 
 bench: setup
 	$(BIN)/python -m pip install --quiet -e ".[bench]"

@@ -79,10 +79,13 @@ $(BIN)/.installed: pyproject.toml
 
 setup: $(BIN)/.installed
 
+# make grade ends on the score: failing tests are part of a score, not an error of make
+# (pytest's exit 1); make test keeps pytest's exit status.
 grade: setup
-	$(BIN)/python -m pytest course/
+	@$(BIN)/python -m pytest course/ || [ $$? -eq 1 ]
 
-test: grade
+test: setup
+	$(BIN)/python -m pytest course/
 
 figures: setup
 	$(BIN)/course figures --out figures
