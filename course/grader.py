@@ -64,15 +64,21 @@ _HUNG: dict[tuple[str, str], float] = {}  # (path, name) -> the time-out it ran 
 _PROTECTED: list[tuple[np.ndarray, np.ndarray]] = []  # a test's input arrays, and copies
 
 
-def _argument_names(function, count: int) -> list[str]:
+def _parameter_names(function) -> list[str]:
     try:
-        names = list(inspect.signature(function).parameters)
+        return list(inspect.signature(function).parameters)
     except (TypeError, ValueError):
-        names = []
-    return (names + [f"argument {i + 1}" for i in range(count)])[:count]
+        return []
 
 
-def _changed_in_place(function, display: str, args, kwargs, before: list):
+def _named_arguments(parameters: list[str], args, kwargs) -> list[tuple[str, object]]:
+    """(name, value) of every argument of a call, named by ``parameters`` where it can."""
+    names = parameters + [f"argument {i + 1}" for i in range(len(args))]
+    return list(zip(names, args, strict=False)) + list(kwargs.items())
+
+
+def _changed_in_place(display: str, before: list) -> None:
+    """Fail naming ``display`` if an array of ``before`` (name, array, copy) changed."""
     for name, array, snapshot in before:
         if not _same(snapshot, array):
             raise GradingFailure(
@@ -85,10 +91,7 @@ def _track(function, name: str, path: str, module: int | None):
     """``function`` wrapped as described above; ``module`` is its syllabus number."""
     _TRACKED[function.__code__] = (name, path)
     display = f"{name} ({path})"
-    try:
-        parameters = list(inspect.signature(function).parameters)
-    except (TypeError, ValueError):
-        parameters = []
+    parameters = _parameter_names(function)
 
     @functools.wraps(function)
     def tracked(*args, **kwargs):
@@ -100,9 +103,7 @@ def _track(function, name: str, path: str, module: int | None):
             raise hung
         watched = []
         if _PROTECTED:
-            names = parameters + [f"argument {i + 1}" for i in range(len(args))]
-            named = list(zip(names, args, strict=False))
-            for arg_name, value in named + list(kwargs.items()):
+            for arg_name, value in _named_arguments(parameters, args, kwargs):
                 if isinstance(value, np.ndarray):
                     for array, snapshot in _PROTECTED:
                         if value is array or np.may_share_memory(value, array):
@@ -117,13 +118,12 @@ def _track(function, name: str, path: str, module: int | None):
                     pass
             raise
         try:
-            _changed_in_place(function, display, args, kwargs, watched)
+            _changed_in_place(display, watched)
         except GradingFailure as error:
             error.course_origin = (name, path, module)
             raise
         return result
 
-    tracked.course_tracked = True
     return tracked
 
 
@@ -143,11 +143,11 @@ def track_module(module) -> None:
 def _guard_inputs(function, display: str):
     """Wrap ``function`` so that changing an array argument in place fails the test."""
 
+    parameters = _parameter_names(function)
+
     @functools.wraps(function)
     def guarded(*args, **kwargs):
-        named = list(zip(_argument_names(function, len(args)), args, strict=True)) + list(
-            kwargs.items()
-        )
+        named = _named_arguments(parameters, args, kwargs)
         snapshots = [(name, value, _copy(value)) for name, value in named]
         protected = [(v, b) for _, v, b in snapshots if isinstance(v, np.ndarray)]
         _PROTECTED.extend(protected)
@@ -155,9 +155,7 @@ def _guard_inputs(function, display: str):
             result = function(*args, **kwargs)
         finally:
             del _PROTECTED[len(_PROTECTED) - len(protected) :]
-        _changed_in_place(
-            function, display, args, kwargs, [s for s in snapshots if s[2] is not None]
-        )
+        _changed_in_place(display, [s for s in snapshots if s[2] is not None])
         return result
 
     return guarded

@@ -78,34 +78,19 @@ def _describe(error: BaseException) -> str:
     return f"{type(error).__name__}: {error}"
 
 
-def load(name: str, *, isolate: bool = False):
+def load(name: str):
     """Import exercise ``name`` (e.g. ``"sfm.ransac"``) from the chosen tree.
 
-    Raises :class:`ExerciseImportError` with a one-line reason when the file does not
-    import. With ``isolate=True``, an exercise that fails only because *another* exercise
-    file it imports is broken is imported with the reference version of that file standing
-    in (where the reference is present), so a syntax error in one file fails only that
-    module's tests.
+    Raises :class:`ExerciseImportError` with a one-line reason, naming the exercise file
+    that failed (it may be another one that ``name`` imports), when the file does not
+    import. The autograder grades a module with stand-ins for the files it imports
+    instead: :func:`load_isolated`.
     """
     tree = implementation()
-    module_name = f"{tree}.{name}"
     try:
-        return importlib.import_module(module_name)
+        return importlib.import_module(f"{tree}.{name}")
     except Exception as error:  # any error raised by student code while importing
         culprit = _failing_exercise(error, tree)
-        if (
-            isolate
-            and tree == "course"
-            and has_reference()
-            and culprit is not None
-            and culprit != name
-        ):
-            stand_in = f"course.{culprit}"
-            sys.modules[stand_in] = importlib.import_module(f"solutions.{culprit}")
-            try:
-                return load(name, isolate=True)
-            finally:
-                del sys.modules[stand_in]
         where = _relative(exercise_file(culprit or name, tree))
         raise ExerciseImportError(f"{where} does not import: {_describe(error)}") from None
 
