@@ -258,22 +258,13 @@ def _grade_batch(args: argparse.Namespace) -> int:
 
 
 def _figures(args: argparse.Namespace) -> int:
-    from .figures import FAILED, NOT_IMPLEMENTED, SKIPPED, render_all
+    from .figures import render_all
 
     rendering = render_all(args.out)
     count = len(rendering.figures)
     print(f"wrote {rendering.report} and {count} figure{'' if count == 1 else 's'} in {args.out}/")
-    n = len(rendering.modules)
-    counts = [
-        (rendering.count(NOT_IMPLEMENTED), "not implemented yet"),
-        (rendering.count(SKIPPED), "skipped"),
-        (rendering.count(FAILED), "failed"),
-    ]
-    if any(count for count, _ in counts):
-        first, *others = [(c, what) for c, what in counts if c]
-        modules = "module" if n == 1 else "modules"
-        note = f"{first[0]} of {n} {modules} {first[1]}"
-        note += "".join(f", {count} {what}" for count, what in others)
+    note = rendering.note()
+    if note:
         print(f"{note}: see {rendering.report}")
     return 0
 

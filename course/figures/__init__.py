@@ -102,6 +102,20 @@ class Rendering:
     def count(self, status: str) -> int:
         return sum(module.status == status for module in self.modules)
 
+    def note(self) -> str | None:
+        """'3 of 8 modules not implemented yet, 1 failed', or None when all rendered."""
+        counts = [
+            (self.count(status), status)
+            for status in (NOT_IMPLEMENTED, SKIPPED, FAILED)
+            if self.count(status)
+        ]
+        if not counts:
+            return None
+        (first, status), *others = counts
+        n = len(self.modules)
+        note = f"{first} of {n} {'module' if n == 1 else 'modules'} {status}"
+        return note + "".join(f", {count} {status}" for count, status in others)
+
 
 class Context:
     """What every module's ``render`` gets: where to write, the data, shared results."""

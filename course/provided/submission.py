@@ -31,8 +31,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-# The exercise packages of course/ whose files a submission may replace.
-EXERCISE_PACKAGES = ("sfm", "nerf", "scnerf")
+from ..impl import EXERCISE_PACKAGES  # the packages whose files a submission replaces
+
 # What a grading tree holds, copied from the source tree.
 TREE = ("course", "solutions", "data_synthetic", "pyproject.toml", "README.md")
 DEFAULT_TIMEOUT_S = 540.0  # under Gradescope's default limit of 10 minutes

@@ -23,10 +23,12 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from course.impl import EXERCISE_PACKAGES
+from course.provided.submission import copy_tree
+
 from . import MUTANTS, Mutant
 
 ROOT = Path(__file__).resolve().parents[2]
-TREES = ("course", "solutions", "data_synthetic")
 
 
 def mutated_source(mutant: Mutant, root: Path = ROOT) -> str:
@@ -55,15 +57,12 @@ def mutated_source(mutant: Mutant, root: Path = ROOT) -> str:
 
 
 def student_tree(root: Path, where: Path) -> Path:
-    """A copy of the course tree at ``where`` whose student files are the reference."""
-    ignore = shutil.ignore_patterns("__pycache__", "*.png", ".ipynb_checkpoints", "*.bak*")
-    for name in TREES:
-        shutil.copytree(root / name, where / name, ignore=ignore)
-    shutil.copy(root / "pyproject.toml", where / "pyproject.toml")
-    for path in (where / "solutions").rglob("*.py"):
-        relative = path.relative_to(where / "solutions")
-        if relative.parts[0] in ("sfm", "nerf", "scnerf"):
-            shutil.copy(path, where / "course" / relative)
+    """A grading tree of ``root`` at ``where`` (as a submission gets one) whose student
+    files are the reference."""
+    copy_tree(root, where)
+    for package in EXERCISE_PACKAGES:
+        for path in (where / "solutions" / package).rglob("*.py"):
+            shutil.copy(path, where / "course" / path.relative_to(where / "solutions"))
     return where
 
 
