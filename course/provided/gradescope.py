@@ -34,19 +34,15 @@ one is refused, so the hidden cases never fail a correct submission.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import secrets
-import subprocess
-import sys
-import tempfile
 import zipfile
 from pathlib import Path
 
 from .. import impl
 from .release import torch_spec
-from .submission import TREE
+from .submission import TREE, run_grader
 
 DRAWS = 5  # seeds tried before giving up on drawing one the reference passes
 
@@ -128,15 +124,11 @@ def reference_score(case_seed: int, root: Path | None = None) -> tuple[float, fl
     root = Path(root or impl.ROOT)
     env = {k: v for k, v in os.environ.items() if k != "COURSE_IMPL"}
     env["COURSE_CASE_SEED"] = str(case_seed)
-    with tempfile.TemporaryDirectory(prefix="course-gradescope-") as scratch:
-        path = Path(scratch) / "results.json"
-        command = [sys.executable, "-m", "pytest", "course/", "--solutions", "-q"]
-        command += ["-p", "no:cacheprovider", "--gradescope", str(path)]
-        done = subprocess.run(command, cwd=root, env=env, capture_output=True, text=True)
-        if not path.is_file():
-            tail = (done.stdout + done.stderr).strip().splitlines()[-1:] or [""]
-            raise GradescopeError(f"grading the reference failed: {tail[0]}")
-        results = json.loads(path.read_text())
+    run = run_grader(root, "--solutions", env=env)
+    results = run.results
+    if results is None:
+        tail = run.output.strip().splitlines()[-1:] or [""]
+        raise GradescopeError(f"grading the reference failed: {tail[0]}")
     possible = sum(test["max_score"] for test in results["tests"])
     return float(results["score"]), float(possible)
 

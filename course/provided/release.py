@@ -24,12 +24,10 @@ import json
 import os
 import re
 import shutil
-import subprocess
-import sys
-import tempfile
 from pathlib import Path
 
 from .. import impl
+from .submission import run_grader
 
 # Modules of course/ for instructors only: building the release and the autograders.
 INSTRUCTOR_ONLY = (
@@ -249,20 +247,11 @@ def _points_table(release: Path) -> str:
     """The points of every module, from grading the release's own stubs."""
     env = {k: v for k, v in os.environ.items() if k not in ("COURSE_IMPL", "COURSE_CASE_SEED")}
     env["PYTHONDONTWRITEBYTECODE"] = "1"
-    with tempfile.TemporaryDirectory(prefix="course-release-") as scratch:
-        path = Path(scratch) / "results.json"
-        command = [sys.executable, "-m", "pytest", "course/", "-q", "-p", "no:cacheprovider"]
-        done = subprocess.run(
-            command + ["--gradescope", str(path)],
-            cwd=release,
-            env=env,
-            capture_output=True,
-            text=True,
-        )
-        if not path.is_file():
-            tail = (done.stdout + done.stderr).strip().splitlines()[-1:] or [""]
-            raise ReleaseError(f"the release's autograder did not run: {tail[0]}")
-        tests = json.loads(path.read_text())["tests"]
+    run = run_grader(release, env=env)
+    if run.results is None:
+        tail = run.output.strip().splitlines()[-1:] or [""]
+        raise ReleaseError(f"the release's autograder did not run: {tail[0]}")
+    tests = run.results["tests"]
     points: dict[str, list[float]] = {}
     for test in tests:
         module = test["name"].rsplit(": ", 1)[0]

@@ -177,6 +177,53 @@ def check_results(results: object) -> str | None:
     return None
 
 
+@dataclass
+class GraderRun:
+    """One run of the autograder in a tree: pytest's exit status, what it printed, and the
+    results.json it wrote (None, with ``problem`` saying why, when there is none)."""
+
+    returncode: int
+    output: str
+    results: dict | None
+    problem: str = ""
+
+
+def run_grader(
+    tree: Path,
+    *pytest_args: str,
+    tests: tuple[str, ...] = ("course/",),
+    env: dict[str, str] | None = None,
+    timeout_s: float | None = None,
+    python: str | None = None,
+) -> GraderRun:
+    """Run the autograder, ``pytest course/ --gradescope`` (or the test files ``tests``),
+    in ``tree`` in a process of its own.
+
+    Raises ``subprocess.TimeoutExpired`` past ``timeout_s`` and ``OSError`` when the
+    process cannot start.
+    """
+    with tempfile.TemporaryDirectory(prefix="course-grader-") as scratch:
+        path = Path(scratch) / "results.json"
+        command = [python or sys.executable, "-m", "pytest", *tests, "-q"]
+        command += ["-p", "no:cacheprovider", "--gradescope", str(path), *pytest_args]
+        done = subprocess.run(
+            command,
+            cwd=tree,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            errors="replace",
+            timeout=timeout_s,
+        )
+        output = done.stdout + done.stderr
+        try:
+            results = json.loads(path.read_text())
+        except (OSError, ValueError) as error:
+            return GraderRun(done.returncode, output, None, str(error))
+    return GraderRun(done.returncode, output, results)
+
+
 def _tail(text: str, lines: int = 15) -> str:
     return "\n".join(text.strip().splitlines()[-lines:])
 
@@ -208,31 +255,17 @@ def grade_submission(
     with tempfile.TemporaryDirectory(prefix="course-grading-") as scratch:
         tree = copy_tree(source, Path(scratch) / "tree")
         put_in(found, tree)
-        path = Path(scratch) / "results.json"
-        command = [python or sys.executable, "-m", "pytest", "course/", "--gradescope", str(path)]
-        command += ["-q", "-p", "no:cacheprovider"]
         try:
-            done = subprocess.run(
-                command,
-                cwd=tree,
-                env=env,
-                stdin=subprocess.DEVNULL,
-                capture_output=True,
-                text=True,
-                errors="replace",
-                timeout=timeout_s,
-            )
+            run = run_grader(tree, env=env, timeout_s=timeout_s, python=python)
         except subprocess.TimeoutExpired:
             return failed_results(f"grading took longer than {timeout_s:g} s and was stopped")
         except OSError as error:
             return failed_results(f"the grader could not start: {error}")
-        output = done.stdout + done.stderr
-        if done.returncode not in (0, 1):  # 0: all passed, 1: some failed
-            return failed_results(f"pytest exited with status {done.returncode}", _tail(output))
-        try:
-            results = json.loads(path.read_text())
-        except (OSError, ValueError) as error:
-            return failed_results(f"no valid results.json ({error})", _tail(output))
+    output, results = run.output, run.results
+    if run.returncode not in (0, 1):  # 0: all passed, 1: some failed
+        return failed_results(f"pytest exited with status {run.returncode}", _tail(output))
+    if results is None:
+        return failed_results(f"no valid results.json ({run.problem})", _tail(output))
     problem = check_results(results)
     if problem:
         return failed_results(problem, _tail(output))

@@ -12,19 +12,16 @@ from __future__ import annotations
 
 import argparse
 import ast
-import json
 import os
 import re
 import shutil
-import subprocess
-import sys
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from course.impl import EXERCISE_PACKAGES
-from course.provided.submission import copy_tree
+from course.provided.submission import copy_tree, run_grader
 
 from . import MUTANTS, Mutant
 
@@ -104,22 +101,19 @@ def grade_mutant(
     with tempfile.TemporaryDirectory(prefix=f"mutant-{mutant.id}-") as folder:
         tree = student_tree(root, Path(folder) / "project")
         (tree / "course" / mutant.file).write_text(mutated_source(mutant, root))
-        results = tree / "results.json"
         env = {k: v for k, v in os.environ.items() if k != "COURSE_IMPL"}
-        tests = ["course/"]
+        tests = ("course/",)
         if scope == "module":
-            tests = [
+            tests = tuple(
                 str(p) for p in (tree / "course" / "tests").glob(f"test_{mutant.module:02d}_*.py")
-            ]
-        command = [sys.executable, "-m", "pytest", *tests, "-q", "--gradescope", str(results)]
-        command += ["--test-timeout", f"{timeout_s:g}", "-p", "no:cacheprovider"]
-        done = subprocess.run(
-            command, cwd=tree, env=env, capture_output=True, text=True, timeout=900
+            )
+        run = run_grader(
+            tree, "--test-timeout", f"{timeout_s:g}", tests=tests, env=env, timeout_s=900
         )
-        if not results.exists():
-            outcome.error = (done.stdout + done.stderr)[-2000:]
+        if run.results is None:
+            outcome.error = run.output[-2000:]
             return outcome
-        for test in json.loads(results.read_text())["tests"]:
+        for test in run.results["tests"]:
             match = re.match(r"Module (\d+):", test["name"])
             module = int(match.group(1)) if match else 0
             outcome.possible[module] = outcome.possible.get(module, 0.0) + test["max_score"]
