@@ -118,6 +118,10 @@ SYLLABUS = {
     "sfm.pnp": 6,
     "sfm.bundle_adjustment": 7,
     "sfm.pipeline": 8,
+    "nerf.rays": 9,
+    "nerf.encoding": 9,
+    "nerf.rendering": 10,
+    "nerf.model": 11,
 }
 
 

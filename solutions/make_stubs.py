@@ -41,12 +41,18 @@ class MarkerError(ValueError):
     """Unbalanced or misplaced solution markers."""
 
 
-def _enclosing_functions(tree: ast.AST) -> list[tuple[int, int, str]]:
-    return [
-        (node.lineno, node.end_lineno or node.lineno, node.name)
-        for node in ast.walk(tree)
-        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
-    ]
+def _enclosing_functions(tree: ast.AST, prefix: str = "") -> list[tuple[int, int, str]]:
+    """(first line, last line, name) of every function; a method is named ``Class.method``."""
+    found = []
+    for node in ast.iter_child_nodes(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            found.append((node.lineno, node.end_lineno or node.lineno, prefix + node.name))
+            found += _enclosing_functions(node, prefix + node.name + ".")
+        elif isinstance(node, ast.ClassDef):
+            found += _enclosing_functions(node, prefix + node.name + ".")
+        else:
+            found += _enclosing_functions(node, prefix)
+    return found
 
 
 def make_stub(source: str, relative: str) -> str:

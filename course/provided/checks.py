@@ -70,3 +70,40 @@ def check_rng(rng) -> np.random.Generator:
     raise ValueError(
         f"rng must be None, an int seed or a numpy Generator, got {type(rng).__name__}"
     )
+
+
+def check_tensor(value, name: str, shape: Sequence[int | None], *, finite: bool = True):
+    """Return ``value`` as a float32 torch tensor of the given shape, or raise ``ValueError``.
+
+    The NeRF counterpart of :func:`check_array`: ``shape`` may use ``None`` for a free
+    dimension. A float32 tensor comes back as it is (same device, still in the autograd
+    graph); any other tensor, NumPy array or nested list is converted to float32 (on the
+    tensor's device). The input is never modified.
+    """
+    import torch  # here, so that the SfM modules do not load torch
+
+    if isinstance(value, torch.Tensor):
+        tensor = value if value.dtype == torch.float32 else value.to(torch.float32)
+    else:
+        try:
+            tensor = torch.as_tensor(np.asarray(value, dtype=np.float32))
+        except (TypeError, ValueError) as error:
+            raise ValueError(
+                f"{name} must be a numeric tensor of shape {_shape_text(shape)}: {error}"
+            ) from None
+    if tensor.ndim != len(shape) or any(
+        s is not None and s != a for s, a in zip(shape, tensor.shape, strict=True)
+    ):
+        raise ValueError(f"{name} must have shape {_shape_text(shape)}, got {tuple(tensor.shape)}")
+    if finite and not bool(torch.isfinite(tensor).all()):
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return tensor
+
+
+def check_positive_int(value, name: str, minimum: int = 1) -> int:
+    """``value`` as an int of at least ``minimum``, or raise ``ValueError`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {type(value).__name__}")
+    if value < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, got {value}")
+    return int(value)

@@ -1,0 +1,1 @@
+"""Neural Radiance Fields, by hand, in PyTorch (modules 9 to 11)."""
