@@ -225,7 +225,7 @@ def test_multi_view_scene_as_course_dataset(tmp_path):
 
 @pytest.fixture(scope="module")
 def regenerated(tmp_path_factory):
-    return write_bundled(tmp_path_factory.mktemp("regenerated"))
+    return write_bundled(tmp_path_factory.mktemp("regenerated"))[0]  # the building
 
 
 @pytest.fixture(scope="module")
