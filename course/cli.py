@@ -272,8 +272,8 @@ def _figures(args: argparse.Namespace) -> int:
 def _data(args: argparse.Namespace) -> int:
     from data_synthetic import write_bundled
 
-    folder = write_bundled(args.out)
-    print(f"wrote {folder}/")
+    for folder in write_bundled(args.out):
+        print(f"wrote {folder}/")
     return 0
 
 
