@@ -123,3 +123,33 @@ def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
     """Angle in degrees of the rotation ``R_a R_b^T`` (0 when they are equal)."""
     cos = (np.trace(R_a @ R_b.T) - 1.0) / 2.0
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def opengl_to_opencv(c2w):
+    """An OpenGL/Blender camera-to-world matrix as OpenCV's: ``c2w_gl @ diag(1, -1, -1, 1)``.
+
+    The NeRF datasets' camera looks down its -z axis with +y up; OpenCV's looks down +z
+    with +y down. Both share the centre and the x axis, so the conversion negates the
+    camera's y and z axes (columns 1 and 2 of the rotation part). ``c2w`` is (..., 4, 4) or
+    (..., 3, 4), a NumPy array or a torch tensor; the result is a new array of the same kind
+    (the input is not modified). The map is its own inverse, see :func:`opencv_to_opengl`.
+    For an SfM pose ``(C, R)`` (world to camera) of the OpenCV camera: ``R = c2w_cv[:3, :3].T``
+    and ``C = c2w_cv[:3, 3]``.
+    """
+    shape = tuple(c2w.shape) if hasattr(c2w, "shape") else np.shape(c2w)
+    if len(shape) < 2 or shape[-2:] not in ((4, 4), (3, 4)):
+        raise ValueError(f"c2w must have shape (..., 4, 4) or (..., 3, 4), got {shape}")
+    if hasattr(c2w, "clone") and hasattr(c2w, "detach"):  # a torch tensor
+        converted = c2w.clone()
+    else:
+        converted = np.array(c2w, dtype=np.float64)
+    converted[..., :3, 1:3] = -converted[..., :3, 1:3]
+    return converted
+
+
+def opencv_to_opengl(c2w):
+    """An OpenCV camera-to-world matrix as OpenGL's: ``c2w_cv @ diag(1, -1, -1, 1)``.
+
+    The inverse of :func:`opengl_to_opencv` (the same map: it is its own inverse).
+    """
+    return opengl_to_opencv(c2w)
