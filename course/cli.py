@@ -6,6 +6,10 @@ input.
 
 Where the reference is absent (a student release), ``--solutions`` and the instructor's
 commands (release, gradescope, grade-batch) are not offered.
+
+This module only dispatches: ``build_parser`` defines the commands and their options,
+``COMMANDS`` maps each to its handler, and each handler calls into the module that does
+the command's job (``course sfm``: ``course.provided.sfm_command``).
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from __future__ import annotations
 import argparse
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from . import impl
@@ -198,13 +203,45 @@ def _instructor_commands(commands) -> None:
     batch.set_defaults(solutions=False)
 
 
-def _grade(args: argparse.Namespace, extra: list[str]) -> int:
+# The commands' jobs, each in a module of its own, imported only when its command runs
+# (release, gradescope and grade-batch are not in a student release). What stays here is
+# the glue of the command line: checking its arguments and printing what was written.
+
+
+def _figures(args: argparse.Namespace) -> int:
+    from .figures import render_all
+
+    rendering = render_all(args.out)
+    count = len(rendering.figures)
+    print(f"wrote {rendering.report} and {count} figure{'' if count == 1 else 's'} in {args.out}/")
+    note = rendering.note()
+    if note:
+        print(f"{note}: see {rendering.report}")
+    return 0
+
+
+def _grade(args: argparse.Namespace) -> int:
+    """pytest on course/, with the grader's options and what ``course grade`` passes on."""
     command = [sys.executable, "-m", "pytest", str(impl.ROOT / "course")]
     if args.solutions:
         command.append("--solutions")
     if args.gradescope:
         command += ["--gradescope", str(Path(args.gradescope).resolve())]
-    return subprocess.call(command + extra, cwd=impl.ROOT)
+    return subprocess.call(command + args.pytest_options, cwd=impl.ROOT)
+
+
+def _data(args: argparse.Namespace) -> int:
+    from data_synthetic import write_bundled
+
+    for folder in write_bundled(args.out):
+        print(f"wrote {folder}/")
+    return 0
+
+
+def _sfm(args: argparse.Namespace) -> int:
+    from .provided.sfm_command import run
+
+    return run(args)
 
 
 def _release(args: argparse.Namespace) -> int:
@@ -216,16 +253,6 @@ def _release(args: argparse.Namespace) -> int:
         raise ValueError(str(error)) from None
     print(f"wrote the student release to {out}/")
     return 0
-
-
-def _output_file(path: Path, force: bool) -> None:
-    """Refuse an output file that exists (unless ``force``) or whose folder does not."""
-    if path.is_dir():
-        raise ValueError(f"{path} is a folder")
-    if path.exists() and not force:
-        raise ValueError(f"{path} exists (--force overwrites it)")
-    if not path.parent.is_dir():
-        raise ValueError(f"{path.parent}/ does not exist")
 
 
 def _gradescope(args: argparse.Namespace) -> int:
@@ -257,173 +284,29 @@ def _grade_batch(args: argparse.Namespace) -> int:
     return 0
 
 
-def _figures(args: argparse.Namespace) -> int:
-    from .figures import render_all
-
-    rendering = render_all(args.out)
-    count = len(rendering.figures)
-    print(f"wrote {rendering.report} and {count} figure{'' if count == 1 else 's'} in {args.out}/")
-    note = rendering.note()
-    if note:
-        print(f"{note}: see {rendering.report}")
-    return 0
+def _output_file(path: Path, force: bool) -> None:
+    """Refuse an output file that exists (unless ``force``) or whose folder does not."""
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder")
+    if path.exists() and not force:
+        raise ValueError(f"{path} exists (--force overwrites it)")
+    if not path.parent.is_dir():
+        raise ValueError(f"{path.parent}/ does not exist")
 
 
-def _data(args: argparse.Namespace) -> int:
-    from data_synthetic import write_bundled
-
-    for folder in write_bundled(args.out):
-        print(f"wrote {folder}/")
-    return 0
-
-
-def _jsonable(value):
-    """``value`` with numpy types as Python ones and NaN/inf as None (strict JSON)."""
-    import math
-
-    import numpy as np
-
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.integer | bool | np.bool_):
-        return value.item() if isinstance(value, np.generic) else value
-    if isinstance(value, float | np.floating):
-        return float(value) if math.isfinite(value) else None
-    return value
-
-
-def _sfm(args: argparse.Namespace) -> int:
-    """``course sfm``: reconstruct, write OUT/sparse/ (COLMAP text), OUT/points.ply and
-    OUT/report.json (see ``course sfm --help``).
-
-    When it fails, what it created goes: OUT itself (and the parents it made) when it did
-    not exist before, else the entries of OUT that were not there before.
-    """
-    import shutil
-
-    out = Path(args.out)
-    created = None  # the topmost folder of OUT's path that does not exist yet
-    for folder in [out, *out.parents]:
-        if folder.exists() or folder.is_symlink():
-            break
-        created = folder
-    before = set(out.iterdir()) if created is None and out.is_dir() else set()
-    try:
-        return _reconstruct(args)
-    except BaseException:
-        if created is not None:
-            shutil.rmtree(created, ignore_errors=True)
-        elif out.is_dir():
-            for path in set(out.iterdir()) - before:
-                if path.is_dir() and not path.is_symlink():
-                    shutil.rmtree(path, ignore_errors=True)
-                else:
-                    path.unlink(missing_ok=True)
-        raise
-
-
-def _reconstruct(args: argparse.Namespace) -> int:
-    """The work of ``course sfm``, which cleans up after it when it fails."""
-    import dataclasses
-    import json
-    import time
-
-    from data_synthetic.building import load_ground_truth
-
-    from .provided.alignment import reconstruction_accuracy
-    from .provided.colmap_io import write_colmap_text, write_ply
-    from .provided.features import find_images, match_images
-    from .provided.reconstruction import Reconstruction
-    from .provided.sfm_dataset import DatasetFormatError, load_sfm_dataset
-
-    data, out = Path(args.data_dir), Path(args.out)
-    if not data.is_dir():
-        raise DatasetFormatError(f"{data}: dataset folder does not exist")
-    pipeline = impl.load("sfm.pipeline")
-    out.mkdir(parents=True, exist_ok=True)
-    seconds: dict[str, float] = {}
-    features = None
-    start = time.perf_counter()
-    if args.from_images:
-        features = match_images(data, out / "matching")
-        images = find_images(data)
-        dataset = load_sfm_dataset(out / "matching", n_images=max(images))
-        # The tracks live in OUT/matching/, the images stay where they are.
-        dataset = dataclasses.replace(
-            dataset, image_files=tuple(images.get(i) for i in range(1, max(images) + 1))
-        )
-        seconds["matching"] = time.perf_counter() - start
-    else:
-        dataset = load_sfm_dataset(data)
-
-    start = time.perf_counter()
-    reconstruction = pipeline.reconstruct(dataset, rng=args.seed)
-    seconds["reconstruction"] = time.perf_counter() - start
-    if not isinstance(reconstruction, Reconstruction):
-        raise ValueError(
-            f"reconstruct returned a {type(reconstruction).__name__}, expected a "
-            "course.provided.reconstruction.Reconstruction"
-        )
-    present = [path for path in dataset.image_files if path is not None]
-    if present and reconstruction.image_size is None:
-        import imageio.v3 as iio
-
-        height, width = iio.improps(present[0]).shape[:2]
-        reconstruction.image_size = (int(width), int(height))
-
-    start = time.perf_counter()
-    write_colmap_text(out / "sparse", reconstruction)
-    write_ply(out / "points.ply", reconstruction.X, reconstruction.colors)
-    seconds["writing"] = time.perf_counter() - start
-
-    accuracy = None
-    if (data / "ground_truth.json").is_file():
-        truth = load_ground_truth(data)
-        accuracy = reconstruction_accuracy(
-            reconstruction, truth, None if args.from_images else dataset
-        )
-        if not args.from_images:
-            accuracy["noise_px"] = truth["noise_px"]  # the matching files' pixel noise
-            accuracy["units"]["noise_px"] = "pixels (std of the noise on each coordinate)"
-    report = {
-        "dataset": str(data),
-        "implementation": impl.implementation(),
-        "from_images": bool(args.from_images),
-        "seed": args.seed,
-        "n_images": dataset.n_images,
-        "registered_images": reconstruction.image_ids.tolist(),
-        "image_names": dict(
-            zip(reconstruction.image_ids.tolist(), reconstruction.image_names, strict=True)
-        ),
-        "info": reconstruction.info,
-        "features": features,
-        "stages": reconstruction.stage_table(),
-        "final": reconstruction.summary(),
-        "accuracy": accuracy,
-        "seconds": seconds,
-        "files": {"model": "sparse/", "ply": "points.ply", "matching": "matching/"
-                  if args.from_images else None},
-    }  # fmt: skip
-    (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2) + "\n")
-
-    final = report["final"]
-    print(
-        f"registered {reconstruction.n_images} of {dataset.n_images} images, "
-        f"{reconstruction.n_points} points; final reprojection error {final['mean_px']:.3f} px "
-        f"mean, {final['rms_px']:.3f} px RMS"
-    )
-    if accuracy:
-        print(
-            f"against the ground truth: rotation error at most "
-            f"{accuracy['rotation_deg']['max']:.3f} deg, centre error at most "
-            f"{100 * accuracy['centre_fraction']['max']:.3f}% of the scene size"
-        )
-    print(f"wrote {out}/sparse/ (COLMAP text model), {out}/points.ply and {out}/report.json")
-    return 0
+# A command's name -> its handler, which takes the parsed arguments and returns the exit
+# status. The NeRF commands come in the same way: a "nerf" group with its subcommands
+# train and render (parsers added by a function, as _instructor_commands does), handled
+# by course.provided.nerf_train; then "scnerf".
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "figures": _figures,
+    "grade": _grade,
+    "data": _data,
+    "sfm": _sfm,
+    "release": _release,
+    "gradescope": _gradescope,
+    "grade-batch": _grade_batch,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -431,6 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     args, extra = parser.parse_known_args(argv)
     if extra and args.command != "grade":
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    args.pytest_options = extra  # course grade passes the options it does not know to pytest
     if args.solutions:
         impl.use_solutions()
     try:
@@ -439,19 +323,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{impl.ENV_VAR}=solutions: there is no reference here; unset it to run "
                 "your code in course/"
             )
-        if args.command == "grade":
-            return _grade(args, extra)
-        if args.command == "figures":
-            return _figures(args)
-        if args.command == "sfm":
-            return _sfm(args)
-        if args.command == "release":
-            return _release(args)
-        if args.command == "gradescope":
-            return _gradescope(args)
-        if args.command == "grade-batch":
-            return _grade_batch(args)
-        return _data(args)
+        return COMMANDS[args.command](args)
     except NotImplementedError as error:
         hint = (
             " (or run with --solutions for the reference)"
