@@ -1,0 +1,111 @@
+"""Mistakes in module 9, rays and positional encoding (solutions/nerf/rays.py, encoding.py)."""
+
+from . import Mutant
+
+RAYS = "nerf/rays.py"
+ENCODING = "nerf/encoding.py"
+
+MUTANTS = [
+    Mutant(
+        id="rays-pixel-corner",
+        module=9,
+        file=RAYS,
+        function="get_rays",
+        find="    columns = torch.arange(W, dtype=torch.float32, device=c2w.device) + 0.5\n"
+        "    rows = torch.arange(H, dtype=torch.float32, device=c2w.device) + 0.5\n",
+        replace="    columns = torch.arange(W, dtype=torch.float32, device=c2w.device)\n"
+        "    rows = torch.arange(H, dtype=torch.float32, device=c2w.device)\n",
+        phrase="instead of its centre (i + 0.5, j + 0.5)",
+        mistake="the ray through the pixel's corner (i, j) instead of its centre",
+    ),
+    Mutant(
+        id="rays-opencv-camera",
+        module=9,
+        file=RAYS,
+        function="get_rays",
+        find="torch.stack([x, -y, -torch.ones_like(x)], dim=-1)",
+        replace="torch.stack([x, y, torch.ones_like(x)], dim=-1)",
+        phrase="this is the OpenCV camera",
+        mistake="the OpenCV camera (+z forward, y down) instead of OpenGL's",
+    ),
+    Mutant(
+        id="rays-rotation-transposed",
+        module=9,
+        file=RAYS,
+        function="get_rays",
+        find="    rays_d = directions @ c2w[:3, :3].T\n",
+        replace="    rays_d = directions @ c2w[:3, :3]\n",
+        phrase="the rotation applied transposed",
+        mistake="rotating the directions by R^T instead of R",
+    ),
+    Mutant(
+        id="rays-normalised",
+        module=9,
+        file=RAYS,
+        function="get_rays",
+        find="    rays_d = directions @ c2w[:3, :3].T\n",
+        replace="    rays_d = torch.nn.functional.normalize(directions @ c2w[:3, :3].T, dim=-1)\n",
+        phrase="rays_d is normalised",
+        mistake="unit ray directions (the spec keeps camera-frame z = -1)",
+    ),
+    Mutant(
+        id="rays-origin-not-broadcast",
+        module=9,
+        file=RAYS,
+        function="get_rays",
+        find="    rays_o = c2w[:3, 3].expand(H, W, 3).contiguous()\n",
+        replace="    rays_o = c2w[:3, 3]\n",
+        phrase="broadcast the camera centre to every pixel",
+        mistake="one origin (3,) instead of one per pixel (H, W, 3)",
+    ),
+    Mutant(
+        id="encoding-sines-first",
+        module=9,
+        file=ENCODING,
+        function="positional_encoding",
+        find="dim=-2)  # (..., L, 2, D)",
+        replace="dim=-3)  # (..., 2, L, D)",
+        phrase="all the sines come before all the cosines",
+        mistake="all the sines, then all the cosines",
+    ),
+    Mutant(
+        id="encoding-per-coordinate",
+        module=9,
+        file=ENCODING,
+        function="positional_encoding",
+        find="dim=-2)  # (..., L, 2, D)",
+        replace="dim=-1)  # (..., L, D, 2)",
+        phrase="each term must hold all D coordinates",
+        mistake="sin and cos of each coordinate side by side instead of each term over all D",
+    ),
+    Mutant(
+        id="encoding-no-pi",
+        module=9,
+        file=ENCODING,
+        function="positional_encoding",
+        find="    freqs = math.pi * 2.0 ** torch.arange(",
+        replace="    freqs = 2.0 ** torch.arange(",
+        phrase="the factor pi is missing",
+        mistake="frequencies 2^k instead of 2^k pi",
+    ),
+    Mutant(
+        id="encoding-top-frequency",
+        module=9,
+        file=ENCODING,
+        function="positional_encoding",
+        find="2.0 ** torch.arange(num_freqs, dtype=x.dtype, device=x.device)",
+        replace="2.0 ** torch.arange(1, num_freqs + 1, dtype=x.dtype, device=x.device)",
+        phrase="the frequencies run 2^1 pi ... 2^L pi",
+        mistake="frequencies 2^1 pi ... 2^L pi instead of 2^0 pi ... 2^(L-1) pi",
+    ),
+    Mutant(
+        id="encoding-input-left-out",
+        module=9,
+        file=ENCODING,
+        function="positional_encoding",
+        find="    return torch.cat([x, encoded], dim=-1) if include_input else encoded\n",
+        replace="    return encoded\n",
+        phrase="the input x itself is left out",
+        mistake="gamma(x) without x in front",
+    ),
+]
