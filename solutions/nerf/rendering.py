@@ -118,7 +118,9 @@ def volume_render(rgb, sigma, t, rays_d, white_background: bool = False) -> dict
     delta = torch.cat([t[:, 1:] - t[:, :-1], last], dim=1) * rays_d.norm(dim=-1, keepdim=True)
     optical_depth = sigma * delta
     alpha = 1.0 - torch.exp(-optical_depth)
-    before = torch.cumsum(optical_depth, dim=1) - optical_depth  # sum over j < i
+    # The sum over j < i, by shifting the running sum: subtracting the current sample from
+    # an inclusive cumsum would lose everything to the 1e10 of the last sample in float32.
+    before = torch.cat([torch.zeros_like(t[:, :1]), torch.cumsum(optical_depth[:, :-1], 1)], 1)
     transmittance = torch.exp(-before)
     weights = transmittance * alpha
     acc = weights.sum(dim=1)

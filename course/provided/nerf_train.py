@@ -1,0 +1,579 @@
+"""The NeRF trainer (provided, not an exercise): ``course nerf train`` and ``course nerf render``.
+
+It trains the student's NeRF (or, with ``--solutions``, the reference): every function of
+modules 9 to 11 is called through the implementation switch on every step: ``get_rays``
+builds the rays, ``NeRF`` is the field, ``train_step`` (and inside it ``render_rays``,
+``sample_along_rays``, ``volume_render``, ``sample_pdf``, ``positional_encoding``)
+trains it, and ``render_rays`` renders the test views.
+
+What the trainer adds around them:
+- batches of random rays across all training images; Adam with an exponential learning
+  rate decay from ``lr`` to ``lr_final`` over the budget (a number of steps, or
+  ``--max-minutes``, in which case the decay follows the clock so a short run still ends
+  decayed);
+- an occupancy grid that skips the MLP on samples in empty space (``occupancy.py``);
+- a guard that stops on a non-finite loss or a collapse, with a clear message, keeping
+  the last good checkpoint; checkpoints written atomically, ``--resume`` picks them up;
+- a progress bar with the loss and PSNR; the device chosen automatically (CUDA when
+  present, else the CPU with one thread per core);
+- evaluation: test PSNR, SSIM (scikit-image), test renders beside the ground truth with
+  depth, an orbit GIF, and ``OUT/metrics.json`` with the PSNR-against-time curve.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .. import impl
+from .metrics import image_psnr, psnr, ssim
+from .nerf_config import PRESETS, Preset
+from .occupancy import OccupancyGrid, SkipEmpty
+
+CHECKPOINT = "checkpoint.pt"
+
+
+class TrainingError(RuntimeError):
+    """Training stopped (divergence, collapse, a bad checkpoint): a one-line reason."""
+
+
+# --- device and data ------------------------------------------------------------------
+
+
+def pick_device(name: str | None = None) -> torch.device:
+    """CUDA when present (or ``name``), else the CPU with one thread per core."""
+    if name:
+        return torch.device(name)
+    if torch.cuda.is_available():
+        return torch.device("cuda")
+    torch.set_num_threads(max(1, os.cpu_count() or 1))
+    return torch.device("cpu")
+
+
+@dataclass
+class Views:
+    """The rays and colours of a set of views, flattened: every pixel of every image."""
+
+    rays_o: torch.Tensor  # (N, H, W, 3)
+    rays_d: torch.Tensor  # (N, H, W, 3)
+    rgb: torch.Tensor  # (N, H, W, 3)
+    c2w: torch.Tensor  # (N, 4, 4)
+    K: torch.Tensor
+    height: int
+    width: int
+    near: float
+    far: float
+    names: list[str] = field(default_factory=list)
+
+    @property
+    def count(self) -> int:
+        return int(self.rgb.shape[0])
+
+
+def views_rays(rays_module, K, c2w, height, width, device):
+    """The rays of every camera ``c2w`` (N, 4, 4), by the student's ``get_rays``."""
+    origins, directions = [], []
+    for pose in c2w:
+        o, d = rays_module.get_rays(height, width, K.to(device), pose.to(device))
+        origins.append(torch.as_tensor(o, dtype=torch.float32, device=device))
+        directions.append(torch.as_tensor(d, dtype=torch.float32, device=device))
+    return torch.stack(origins), torch.stack(directions)
+
+
+def load_views(data_dir, split: str, device, downscale: int = 1) -> Views:
+    """The ``split`` of a Blender-format folder, with its rays from ``get_rays``."""
+    from .blender import load_blender
+
+    data = load_blender(data_dir, split, downscale=downscale, white_background=True)
+    rays = impl.load("nerf.rays")
+    rays_o, rays_d = views_rays(rays, data.K, data.c2w, data.height, data.width, device)
+    return Views(
+        rays_o=rays_o,
+        rays_d=rays_d,
+        rgb=data.images.to(device),
+        c2w=data.c2w.to(device),
+        K=data.K,
+        height=data.height,
+        width=data.width,
+        near=float(data.near),
+        far=float(data.far),
+        names=[Path(p).stem for p in data.file_paths],
+    )
+
+
+def scene_cube(c2w: torch.Tensor, far: float) -> tuple[torch.Tensor, float]:
+    """The cube the occupancy grid covers: centred on the point closest to every camera's
+    viewing axis (least squares), reaching ``far`` from the nearest camera along its axis.
+
+    For the Blender scenes (cameras at radius 4 looking at the origin, far 6) it is the
+    cube of half-size 2 around the origin. Points outside it are always evaluated.
+    """
+    centres = c2w[:, :3, 3].double()
+    axes = -c2w[:, :3, 2].double()
+    axes = axes / axes.norm(dim=1, keepdim=True)
+    eye = torch.eye(3, dtype=torch.float64)
+    projectors = eye - axes[:, :, None] * axes[:, None, :]  # onto each axis's normal plane
+    A = projectors.sum(0)
+    b = (projectors @ centres[:, :, None]).sum(0)[:, 0]
+    if torch.linalg.matrix_rank(A) < 3:  # parallel axes: no single point
+        centre = centres.mean(0)
+    else:
+        centre = torch.linalg.solve(A, b)
+    distance = (centres - centre).norm(dim=1).min()
+    half_size = max(float(far - distance), 0.05 * float(far))
+    return centre.float(), half_size
+
+
+# --- the models -------------------------------------------------------------------------
+
+
+def build_models(preset: Preset, device):
+    """(coarse, fine) NeRFs of the student's (or the reference's) ``NeRF``; fine may be None."""
+    model = impl.load("nerf.model")
+
+    def make():
+        return model.NeRF(
+            depth=preset.depth,
+            width=preset.width,
+            skips=preset.skips,
+            pos_freqs=preset.pos_freqs,
+            dir_freqs=preset.dir_freqs,
+        ).to(device)
+
+    coarse = make()
+    fine = make() if preset.separate_fine and preset.n_fine > 0 else None
+    return coarse, fine
+
+
+def _parameters(coarse, fine):
+    return list(coarse.parameters()) + (list(fine.parameters()) if fine is not None else [])
+
+
+def _all_finite(modules) -> bool:
+    return all(
+        bool(torch.isfinite(p).all()) for m in modules if m is not None for p in m.parameters()
+    )
+
+
+def _density_fn(model):
+    def density(points):
+        directions = torch.zeros_like(points)
+        directions[:, 2] = -1.0
+        return model(points, directions)[1].reshape(-1).float()
+
+    return density
+
+
+# --- checkpoints ------------------------------------------------------------------------
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    """Write ``state`` to ``path`` atomically (a temporary file, then a rename)."""
+    temporary = path.with_name(path.name + ".tmp")
+    torch.save(state, temporary)
+    os.replace(temporary, path)
+
+
+def load_checkpoint(path: Path, device) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise TrainingError(f"{path}: no such checkpoint")
+    try:
+        return torch.load(path, map_location=device, weights_only=False)
+    except Exception as error:  # a truncated or foreign file
+        raise TrainingError(f"{path}: not a NeRF checkpoint ({type(error).__name__})") from None
+
+
+def models_from_checkpoint(state: dict, device):
+    preset = Preset(**{**state["preset"], "skips": tuple(state["preset"]["skips"])})
+    coarse, fine = build_models(preset, device)
+    coarse.load_state_dict(state["coarse"])
+    if fine is not None:
+        fine.load_state_dict(state["fine"])
+    grid = OccupancyGrid.from_state(state["grid"], device) if state.get("grid") else None
+    return preset, coarse, fine, grid
+
+
+# --- rendering whole images -------------------------------------------------------------
+
+
+@torch.no_grad()
+def render_image(model_module, coarse, fine, rays_o, rays_d, near, far, preset, chunk=4096) -> dict:
+    """Render rays (H, W, 3) by the student's ``render_rays`` (deterministic, white
+    background), in chunks; returns rgb (H, W, 3), depth and acc (H, W), on the CPU."""
+    height, width = rays_o.shape[:2]
+    flat_o, flat_d = rays_o.reshape(-1, 3), rays_d.reshape(-1, 3)
+    parts = {"rgb": [], "depth": [], "acc": []}
+    for start in range(0, flat_o.shape[0], chunk):
+        out = model_module.render_rays(
+            coarse, fine, flat_o[start : start + chunk], flat_d[start : start + chunk],
+            near, far, preset.n_coarse, preset.n_fine, perturb=False, white_background=True,
+        )  # fmt: skip
+        final = out.get("fine", out["coarse"])
+        for key in parts:
+            parts[key].append(final[key].detach().float().cpu())
+    return {
+        "rgb": torch.cat(parts["rgb"]).reshape(height, width, 3).clamp(0, 1),
+        "depth": torch.cat(parts["depth"]).reshape(height, width),
+        "acc": torch.cat(parts["acc"]).reshape(height, width),
+    }
+
+
+def _fields(coarse, fine, grid):
+    """The fields that render: the networks wrapped by the grid when there is one."""
+    if grid is None:
+        return coarse, fine
+    return SkipEmpty(coarse, grid), (SkipEmpty(fine, grid) if fine is not None else None)
+
+
+def depth_image(depth: torch.Tensor, acc: torch.Tensor, near: float, far: float) -> np.ndarray:
+    """A depth map as an RGB image (turbo colour map), white where the ray hit nothing."""
+    import matplotlib
+
+    surface = (depth / acc.clamp_min(1e-6)).numpy()
+    scaled = np.clip((surface - near) / (far - near), 0, 1)
+    colours = matplotlib.colormaps["turbo"](scaled)[..., :3]
+    alpha = np.clip(acc.numpy(), 0, 1)[..., None]
+    return colours * alpha + (1 - alpha)
+
+
+def _to_uint8(image) -> np.ndarray:
+    image = image.numpy() if isinstance(image, torch.Tensor) else image
+    return (np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def orbit_poses(c2w: torch.Tensor, n_frames: int = 40) -> torch.Tensor:
+    """Camera-to-world matrices on a circle around the world z axis, at the mean radius
+    and elevation of the cameras ``c2w``, looking at the scene's centre (the cameras'
+    look-at point)."""
+    centre, _ = scene_cube(c2w.cpu(), 1.0)
+    offsets = c2w[:, :3, 3].cpu() - centre
+    radius = float(offsets.norm(dim=1).mean())
+    elevation = float(torch.asin((offsets[:, 2] / offsets.norm(dim=1)).clamp(-1, 1)).mean())
+    poses = []
+    for k in range(n_frames):
+        azimuth = 2 * math.pi * k / n_frames
+        eye = centre + radius * torch.tensor(
+            [
+                math.cos(elevation) * math.cos(azimuth),
+                math.cos(elevation) * math.sin(azimuth),
+                math.sin(elevation),
+            ]
+        )
+        back = (eye - centre) / (eye - centre).norm()  # the camera's +z (it looks down -z)
+        right = torch.linalg.cross(torch.tensor([0.0, 0.0, 1.0]), back)
+        if right.norm() < 1e-6:
+            right = torch.tensor([1.0, 0.0, 0.0])
+        right = right / right.norm()
+        up = torch.linalg.cross(back, right)
+        pose = torch.eye(4)
+        pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = right, up, back, eye
+        poses.append(pose)
+    return torch.stack(poses)
+
+
+def write_renders(
+    out: Path, views: Views, coarse, fine, grid, preset, orbit=True, orbit_frames=40, progress=True
+) -> dict:
+    """Render every view of ``views`` to ``out/test/`` (prediction | truth | depth), score
+    them, and write ``out/orbit.gif``; returns the metrics."""
+    import imageio.v3 as iio
+    from tqdm import tqdm
+
+    model_module = impl.load("nerf.model")
+    rays_module = impl.load("nerf.rays")
+    fields = _fields(coarse, fine, grid)
+    for module in fields:
+        if module is not None:
+            module.eval()
+    folder = out / "test"
+    folder.mkdir(parents=True, exist_ok=True)
+    psnrs, ssims = [], []
+    for k in tqdm(range(views.count), desc="test views", disable=not progress, leave=False):
+        image = render_image(
+            model_module, *fields, views.rays_o[k], views.rays_d[k], views.near, views.far, preset
+        )
+        truth = views.rgb[k].cpu()
+        psnrs.append(image_psnr(image["rgb"], truth))
+        ssims.append(ssim(image["rgb"], truth))
+        depth = depth_image(image["depth"], image["acc"], views.near, views.far)
+        row = np.concatenate([image["rgb"].numpy(), truth.numpy(), depth], axis=1)
+        iio.imwrite(folder / f"{views.names[k]}.png", _to_uint8(row))
+        np.save(folder / f"{views.names[k]}_depth.npy", image["depth"].numpy().astype(np.float32))
+    metrics = {
+        "test_psnr": float(np.mean(psnrs)),
+        "test_ssim": float(np.mean(ssims)),
+        "test_psnr_per_view": [float(v) for v in psnrs],
+        "test_ssim_per_view": [float(v) for v in ssims],
+    }
+    if orbit:
+        frames = []
+        device = views.rays_o.device
+        for pose in tqdm(orbit_poses(views.c2w, orbit_frames), desc="orbit", disable=not progress,
+                         leave=False):  # fmt: skip
+            o, d = rays_module.get_rays(
+                views.height, views.width, views.K.to(device), pose.to(device)
+            )
+            image = render_image(model_module, *fields, o, d, views.near, views.far, preset)
+            frames.append(_to_uint8(image["rgb"]))
+        iio.imwrite(out / "orbit.gif", np.stack(frames), duration=80, loop=0)
+        metrics["orbit"] = "orbit.gif"
+    return metrics
+
+
+# --- training ---------------------------------------------------------------------------
+
+
+@dataclass
+class TrainOptions:
+    data: Path
+    out: Path
+    preset: str = "cpu"
+    max_minutes: float | None = None
+    iterations: int | None = None
+    resume: bool = False
+    seed: int = 0
+    device: str | None = None
+    downscale: int = 1
+    progress: bool = True
+    evaluate: bool = True  # render the test views, the orbit, metrics.json at the end
+    orbit: bool = True
+    curve_every_s: float = 15.0  # PSNR-against-time points, on a fixed set of test rays
+    checkpoint_every_s: float = 60.0
+    overrides: dict = field(default_factory=dict)  # Preset fields to change (benchmarks)
+
+
+def _lr(preset: Preset, progress: float) -> float:
+    return preset.lr * (preset.lr_final / preset.lr) ** min(max(progress, 0.0), 1.0)
+
+
+def _probe_rays(views: Views, count: int, generator) -> tuple:
+    """A fixed random set of test rays, for the PSNR-against-time curve."""
+    n = views.rgb[..., 0].numel()
+    index = torch.randperm(n, generator=generator)[: min(count, n)].to(views.rgb.device)
+    return (
+        views.rays_o.reshape(-1, 3)[index],
+        views.rays_d.reshape(-1, 3)[index],
+        views.rgb.reshape(-1, 3)[index],
+    )
+
+
+@torch.no_grad()
+def _probe_psnr(model_module, fields, probe, views, preset) -> float:
+    rays_o, rays_d, target = probe
+    for module in fields:
+        if module is not None:
+            module.eval()
+    rendered = []
+    for start in range(0, rays_o.shape[0], 4096):
+        out = model_module.render_rays(
+            *fields, rays_o[start : start + 4096], rays_d[start : start + 4096],
+            views.near, views.far, preset.n_coarse, preset.n_fine, perturb=False,
+            white_background=True,
+        )  # fmt: skip
+        rendered.append(out.get("fine", out["coarse"])["rgb"])
+    for module in fields:
+        if module is not None:
+            module.train()
+    return psnr(torch.mean((torch.cat(rendered).clamp(0, 1) - target) ** 2))
+
+
+def train(options: TrainOptions) -> dict:
+    """Train, checkpoint, evaluate; returns the metrics written to ``OUT/metrics.json``."""
+    from tqdm import tqdm
+
+    if options.preset not in PRESETS:
+        raise ValueError(f"--preset must be one of {', '.join(PRESETS)}, got {options.preset!r}")
+    if options.max_minutes is not None and not options.max_minutes > 0:
+        raise ValueError(f"--max-minutes must be positive, got {options.max_minutes:g}")
+    preset = PRESETS[options.preset].replace(**options.overrides)
+    if options.iterations is not None:
+        preset = preset.replace(iterations=int(options.iterations))
+    out = Path(options.out)
+    device = pick_device(options.device)
+    torch.manual_seed(options.seed)
+    generator = torch.Generator(device=device).manual_seed(options.seed)
+    cpu_generator = torch.Generator().manual_seed(options.seed + 1)
+
+    train_views = load_views(options.data, "train", device, options.downscale)
+    test_views = load_views(options.data, "test", device, options.downscale)
+    model_module = impl.load("nerf.model")
+    coarse, fine = build_models(preset, device)
+    optimizer = torch.optim.Adam(_parameters(coarse, fine), lr=preset.lr)
+    grid = None
+    if preset.occupancy_grid:
+        centre, half_size = scene_cube(train_views.c2w.cpu(), train_views.far)
+        grid = OccupancyGrid(centre, half_size, preset.grid_resolution, device=device)
+
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint_path = out / CHECKPOINT
+    step, elapsed, curve = 0, 0.0, []
+    if options.resume and checkpoint_path.is_file():
+        state = load_checkpoint(checkpoint_path, device)
+        coarse.load_state_dict(state["coarse"])
+        if fine is not None and state.get("fine") is not None:
+            fine.load_state_dict(state["fine"])
+        optimizer.load_state_dict(state["optimizer"])
+        if grid is not None and state.get("grid"):
+            grid = OccupancyGrid.from_state(state["grid"], device)
+        step, elapsed, curve = state["step"], state["seconds"], state["curve"]
+        if state.get("budget_s") is not None and options.max_minutes is None:
+            options.max_minutes = state["budget_s"] / 60
+
+    budget_s = None if options.max_minutes is None else 60.0 * options.max_minutes
+    total_steps = preset.iterations
+
+    def progress_fraction() -> float:
+        if budget_s is not None:
+            return elapsed / budget_s
+        return step / max(total_steps, 1)
+
+    def checkpoint_state() -> dict:
+        return {
+            "preset": {**preset.__dict__, "skips": list(preset.skips)},
+            "coarse": coarse.state_dict(),
+            "fine": fine.state_dict() if fine is not None else None,
+            "optimizer": optimizer.state_dict(),
+            "grid": grid.state_dict() if grid is not None else None,
+            "step": step,
+            "seconds": elapsed,
+            "budget_s": budget_s,
+            "curve": curve,
+            "data": str(Path(options.data).resolve()),
+            "downscale": options.downscale,
+            "implementation": impl.implementation(),
+        }
+
+    rays_o = train_views.rays_o.reshape(-1, 3)
+    rays_d = train_views.rays_d.reshape(-1, 3)
+    target = train_views.rgb.reshape(-1, 3)
+    n_rays = rays_o.shape[0]
+    probe = _probe_rays(test_views, 2048, cpu_generator)
+    fields = _fields(coarse, fine, grid)
+    baseline = psnr(torch.mean((target - target.mean(0)) ** 2))  # a constant colour's PSNR
+    best_psnr, last_checkpoint, last_curve = -math.inf, elapsed, elapsed - options.curve_every_s
+
+    def record_curve() -> None:
+        value = _probe_psnr(model_module, fields, probe, test_views, preset)
+        curve.append({"seconds": elapsed, "step": step, "psnr": value})
+
+    if step == 0 and not curve:
+        record_curve()
+    bar = tqdm(
+        total=int(budget_s) if budget_s is not None else total_steps,
+        initial=int(elapsed) if budget_s is not None else step,
+        unit="s" if budget_s is not None else "it",
+        desc=f"nerf {preset.name}",
+        disable=not options.progress,
+        dynamic_ncols=True,
+    )
+    recent = []
+    try:
+        while (elapsed < budget_s) if budget_s is not None else (step < total_steps):
+            started = time.perf_counter()
+            for group in optimizer.param_groups:
+                group["lr"] = _lr(preset, progress_fraction())
+            index = torch.randint(n_rays, (preset.batch_rays,), generator=generator, device=device)
+            try:
+                stats = model_module.train_step(
+                    fields[0], fields[1], optimizer, rays_o[index], rays_d[index],
+                    target[index], train_views.near, train_views.far, preset.n_coarse,
+                    preset.n_fine, white_background=True, generator=generator,
+                )  # fmt: skip
+            except ValueError as error:
+                if "finite" in str(error):
+                    raise TrainingError(_diverged(step, checkpoint_path)) from None
+                raise
+            if not math.isfinite(stats["loss"]):
+                raise TrainingError(_diverged(step, checkpoint_path))
+            step += 1
+            if grid is not None and step % 16 == 0:
+                grid.refresh(_density_fn(coarse), fraction=1 / 64, generator=generator)
+            elapsed += time.perf_counter() - started
+            recent.append(stats["psnr"])
+            recent = recent[-50:]
+            bar.set_postfix(loss=f"{stats['loss']:.4f}", psnr=f"{np.mean(recent):.2f}")
+            bar.update((time.perf_counter() - started) if budget_s is not None else 1)
+            best_psnr = max(best_psnr, float(np.mean(recent)))
+            if step >= 500 and progress_fraction() > 0.25 and best_psnr < baseline + 1.0:
+                raise TrainingError(
+                    f"training collapsed: after {step} steps the training PSNR is "
+                    f"{best_psnr:.2f} dB, no better than a constant colour ({baseline:.2f} dB); "
+                    f"try another --seed (the last good checkpoint is {checkpoint_path})"
+                )
+            if elapsed - last_curve >= options.curve_every_s:
+                record_curve()
+                last_curve = elapsed
+            if elapsed - last_checkpoint >= options.checkpoint_every_s:
+                if _all_finite((coarse, fine)):
+                    save_checkpoint(checkpoint_path, checkpoint_state())
+                last_checkpoint = elapsed
+    finally:
+        bar.close()
+    record_curve()
+    if not _all_finite((coarse, fine)):
+        raise TrainingError(_diverged(step, checkpoint_path))
+    save_checkpoint(checkpoint_path, checkpoint_state())
+
+    metrics = {
+        "preset": preset.name,
+        "config": {**preset.__dict__, "skips": list(preset.skips)},
+        "implementation": impl.implementation(),
+        "data": str(options.data),
+        "device": str(device),
+        "iterations": step,
+        "seconds": elapsed,
+        "iterations_per_second": step / max(elapsed, 1e-9),
+        "curve": curve,
+        "checkpoint": CHECKPOINT,
+    }
+    if grid is not None:
+        metrics["occupancy"] = {
+            "occupied_fraction": grid.occupied_fraction(),
+            "samples_evaluated_fraction": fields[0].evaluated / max(fields[0].asked, 1),
+        }
+    if options.evaluate:
+        metrics.update(
+            write_renders(
+                out,
+                test_views,
+                coarse,
+                fine,
+                grid,
+                preset,
+                orbit=options.orbit,
+                progress=options.progress,
+            )  # fmt: skip
+        )
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
+def _diverged(step: int, checkpoint: Path) -> str:
+    kept = f"; the last good checkpoint is {checkpoint}" if checkpoint.is_file() else ""
+    return (
+        f"training diverged at step {step}: the loss or the weights are not finite "
+        f"(try a lower learning rate){kept}"
+    )
+
+
+def render(checkpoint: Path, out: Path, data: Path | None = None, orbit: bool = False,
+           progress: bool = True) -> dict:  # fmt: skip
+    """``course nerf render``: the test views (and an orbit GIF) of a trained model."""
+    device = pick_device()
+    state = load_checkpoint(checkpoint, device)
+    preset, coarse, fine, grid = models_from_checkpoint(state, device)
+    data = Path(data) if data is not None else Path(state["data"])
+    views = load_views(data, "test", device, state.get("downscale", 1))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = write_renders(out, views, coarse, fine, grid, preset, orbit=orbit, progress=progress)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
