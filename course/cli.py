@@ -125,9 +125,73 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sfm.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     _common(sfm)
+    _nerf_commands(commands)
     if REFERENCE:
         _instructor_commands(commands)
     return parser
+
+
+def _nerf_commands(commands) -> None:
+    """course nerf train and course nerf render (modules 9 to 11's trainer)."""
+    nerf = commands.add_parser(
+        "nerf",
+        help="train a NeRF on a Blender-format scene, or render a trained one",
+        description="Train the NeRF of modules 9 to 11 (course/nerf/) or render a trained one.",
+    )
+    nerf_commands = nerf.add_subparsers(dest="nerf_command", required=True, metavar="COMMAND")
+    train = nerf_commands.add_parser(
+        "train",
+        help="train on a Blender-format dataset: checkpoint, test renders, orbit, metrics.json",
+        description=(
+            "Train a NeRF (course/nerf/model.py and the functions it calls"
+            + (", or with --solutions the reference" if REFERENCE else "")
+            + ") on the Blender-format dataset DIR (transforms_{train,test}.json and its "
+            "images, e.g. data_synthetic/nerf_scene or an original nerf_synthetic scene), "
+            "and write OUT/checkpoint.pt, OUT/test/ (each test view beside the truth, with "
+            "depth), OUT/orbit.gif and OUT/metrics.json (test_psnr, test_ssim, iterations, "
+            "seconds, the PSNR-against-time curve). With --max-minutes the budget is the "
+            "training time (the learning rate decays over it); else the preset's steps."
+        ),
+    )
+    train.add_argument("--data", type=Path, required=True, metavar="DIR", help="the dataset")
+    train.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    train.add_argument(
+        "--preset",
+        choices=("tiny", "cpu", "paper"),
+        default="cpu",
+        help="network and sampling size: tiny (tests), cpu (a laptop, the default), paper "
+        "(the original configuration, for a GPU)",
+    )
+    train.add_argument(
+        "--max-minutes", type=float, default=None, help="training time budget in minutes"
+    )
+    train.add_argument(
+        "--iterations", type=int, default=None, help="steps, instead of the preset's"
+    )
+    train.add_argument(
+        "--resume", action="store_true", help="continue from OUT/checkpoint.pt if it exists"
+    )
+    train.add_argument("--seed", type=int, default=0, help="seed of every random choice")
+    train.add_argument(
+        "--downscale", type=int, default=1, help="shrink the images by this factor first"
+    )
+    _common(train)
+    render = nerf_commands.add_parser(
+        "render",
+        help="render the test views (and an orbit GIF) of a trained NeRF",
+        description=(
+            "Render the test views of the dataset a checkpoint was trained on (or --data) "
+            "into OUT: OUT/test/ (prediction beside the truth, with depth) and "
+            "OUT/metrics.json (test PSNR and SSIM); with --orbit also OUT/orbit.gif."
+        ),
+    )
+    render.add_argument("--checkpoint", type=Path, required=True, help="OUT/checkpoint.pt")
+    render.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    render.add_argument("--orbit", action="store_true", help="also write an orbit GIF")
+    render.add_argument(
+        "--data", type=Path, default=None, help="the dataset (default: the one trained on)"
+    )
+    _common(render)
 
 
 def _instructor_commands(commands) -> None:
@@ -244,6 +308,12 @@ def _sfm(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _nerf(args: argparse.Namespace) -> int:
+    from .provided.nerf_train import run
+
+    return run(args)
+
+
 def _release(args: argparse.Namespace) -> int:
     from .provided.release import ReleaseError, write_release
 
@@ -295,14 +365,14 @@ def _output_file(path: Path, force: bool) -> None:
 
 
 # A command's name -> its handler, which takes the parsed arguments and returns the exit
-# status. The NeRF commands come in the same way: a "nerf" group with its subcommands
-# train and render (parsers added by a function, as _instructor_commands does), handled
-# by course.provided.nerf_train; then "scnerf".
+# status. A command with subcommands (nerf train, nerf render) has one handler, which
+# dispatches on them in its module.
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "figures": _figures,
     "grade": _grade,
     "data": _data,
     "sfm": _sfm,
+    "nerf": _nerf,
     "release": _release,
     "gradescope": _gradescope,
     "grade-batch": _grade_batch,

@@ -32,6 +32,13 @@ class Preset:
     iterations: int  # the budget in steps when no --max-minutes is given
     occupancy_grid: bool  # skip empty space with an occupancy grid
     grid_resolution: int = 64
+    # Centre-crop warm-up: the first part of training draws rays from the central
+    # ``precrop_size`` of each image only (the object, not the white around it). Sized by
+    # a fraction of the budget (``precrop_budget``); ``precrop_steps`` (a fixed number of
+    # steps, as the widely used PyTorch port does) exists only to reproduce that port.
+    precrop_budget: float = 0.0
+    precrop_steps: int = 0
+    precrop_size: float = 0.5
 
     def replace(self, **changes) -> Preset:
         return dataclasses.replace(self, **changes)

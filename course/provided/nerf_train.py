@@ -64,6 +64,7 @@ class Views:
     rays_o: torch.Tensor  # (N, H, W, 3)
     rays_d: torch.Tensor  # (N, H, W, 3)
     rgb: torch.Tensor  # (N, H, W, 3)
+    alphas: torch.Tensor  # (N, H, W): the silhouettes (1 everywhere without an alpha channel)
     c2w: torch.Tensor  # (N, 4, 4)
     K: torch.Tensor
     height: int
@@ -98,6 +99,7 @@ def load_views(data_dir, split: str, device, downscale: int = 1) -> Views:
         rays_o=rays_o,
         rays_d=rays_d,
         rgb=data.images.to(device),
+        alphas=data.alphas,
         c2w=data.c2w.to(device),
         K=data.K,
         height=data.height,
@@ -134,12 +136,15 @@ def scene_cube(c2w: torch.Tensor, far: float) -> tuple[torch.Tensor, float]:
 # --- the models -------------------------------------------------------------------------
 
 
-def build_models(preset: Preset, device):
-    """(coarse, fine) NeRFs of the student's (or the reference's) ``NeRF``; fine may be None."""
-    model = impl.load("nerf.model")
+def build_models(preset: Preset, device, network=None):
+    """(coarse, fine) NeRFs of the student's (or the reference's) ``NeRF``; fine may be None.
+
+    ``network`` replaces the ``NeRF`` class (benchmarks build the peers' variants with it).
+    """
+    network = network or impl.load("nerf.model").NeRF
 
     def make():
-        return model.NeRF(
+        return network(
             depth=preset.depth,
             width=preset.width,
             skips=preset.skips,
@@ -348,6 +353,18 @@ class TrainOptions:
     curve_every_s: float = 15.0  # PSNR-against-time points, on a fixed set of test rays
     checkpoint_every_s: float = 60.0
     overrides: dict = field(default_factory=dict)  # Preset fields to change (benchmarks)
+    network: type | None = None  # a class to use instead of NeRF (benchmarks)
+
+
+def _centre_crop(views: Views, size: float) -> torch.Tensor:
+    """Flat indices (into every pixel of every view) of the central ``size`` of each image."""
+    h0 = int(views.height * (1 - size) / 2)
+    w0 = int(views.width * (1 - size) / 2)
+    rows = torch.arange(h0, views.height - h0)
+    columns = torch.arange(w0, views.width - w0)
+    pixels = (rows[:, None] * views.width + columns[None, :]).reshape(-1)
+    images = torch.arange(views.count)[:, None] * (views.height * views.width)
+    return (images + pixels[None, :]).reshape(-1)
 
 
 def _lr(preset: Preset, progress: float) -> float:
@@ -405,12 +422,13 @@ def train(options: TrainOptions) -> dict:
     train_views = load_views(options.data, "train", device, options.downscale)
     test_views = load_views(options.data, "test", device, options.downscale)
     model_module = impl.load("nerf.model")
-    coarse, fine = build_models(preset, device)
+    coarse, fine = build_models(preset, device, options.network)
     optimizer = torch.optim.Adam(_parameters(coarse, fine), lr=preset.lr)
     grid = None
     if preset.occupancy_grid:
         centre, half_size = scene_cube(train_views.c2w.cpu(), train_views.far)
         grid = OccupancyGrid(centre, half_size, preset.grid_resolution, device=device)
+        grid.carve(train_views.c2w, train_views.K, train_views.alphas)
 
     out.mkdir(parents=True, exist_ok=True)
     checkpoint_path = out / CHECKPOINT
@@ -455,6 +473,7 @@ def train(options: TrainOptions) -> dict:
     rays_d = train_views.rays_d.reshape(-1, 3)
     target = train_views.rgb.reshape(-1, 3)
     n_rays = rays_o.shape[0]
+    crop = _centre_crop(train_views, preset.precrop_size).to(device)
     probe = _probe_rays(test_views, 2048, cpu_generator)
     fields = _fields(coarse, fine, grid)
     baseline = psnr(torch.mean((target - target.mean(0)) ** 2))  # a constant colour's PSNR
@@ -480,7 +499,13 @@ def train(options: TrainOptions) -> dict:
             started = time.perf_counter()
             for group in optimizer.param_groups:
                 group["lr"] = _lr(preset, progress_fraction())
-            index = torch.randint(n_rays, (preset.batch_rays,), generator=generator, device=device)
+            if step < preset.precrop_steps or progress_fraction() < preset.precrop_budget:
+                index = crop[torch.randint(len(crop), (preset.batch_rays,), generator=generator,
+                                           device=device)]  # fmt: skip
+            else:
+                index = torch.randint(
+                    n_rays, (preset.batch_rays,), generator=generator, device=device
+                )
             try:
                 stats = model_module.train_step(
                     fields[0], fields[1], optimizer, rays_o[index], rays_d[index],
@@ -577,3 +602,35 @@ def render(checkpoint: Path, out: Path, data: Path | None = None, orbit: bool = 
     metrics = write_renders(out, views, coarse, fine, grid, preset, orbit=orbit, progress=progress)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
+
+
+def run(args) -> int:
+    """``course nerf train`` and ``course nerf render``: the command line's glue."""
+    try:
+        if args.nerf_command == "train":
+            if not Path(args.data).is_dir():
+                raise ValueError(f"{args.data}: dataset folder does not exist")
+            if args.downscale < 1:
+                raise ValueError(f"--downscale must be at least 1, got {args.downscale}")
+            options = TrainOptions(
+                data=args.data, out=args.out, preset=args.preset, max_minutes=args.max_minutes,
+                iterations=args.iterations, resume=args.resume, seed=args.seed,
+                downscale=args.downscale,
+            )  # fmt: skip
+            metrics = train(options)
+            print(
+                f"trained {metrics['iterations']} steps in {metrics['seconds']:.0f} s "
+                f"({metrics['iterations_per_second']:.2f} it/s): test PSNR "
+                f"{metrics['test_psnr']:.2f} dB, SSIM {metrics['test_ssim']:.3f}"
+            )
+            print(
+                f"wrote {args.out}/{CHECKPOINT}, {args.out}/test/, {args.out}/orbit.gif and "
+                f"{args.out}/metrics.json"
+            )
+            return 0
+        metrics = render(args.checkpoint, args.out, data=args.data, orbit=args.orbit)
+        print(f"test PSNR {metrics['test_psnr']:.2f} dB, SSIM {metrics['test_ssim']:.3f}")
+        print(f"wrote {args.out}/test/" + (f" and {args.out}/orbit.gif" if args.orbit else ""))
+        return 0
+    except TrainingError as error:
+        raise ValueError(str(error)) from None

@@ -19,6 +19,8 @@ on the path of every step; only the MLP's work on empty samples is saved.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -44,6 +46,8 @@ class OccupancyGrid:
         self.density = torch.full(
             (self.resolution,) * 3, float("inf"), dtype=torch.float32, device=self.centre.device
         )
+        # The visual hull: False where a training view's silhouette shows the cell empty.
+        self.hull = torch.ones((self.resolution,) * 3, dtype=torch.bool, device=self.centre.device)
         self.enabled = True
 
     # --- cells ---------------------------------------------------------------------
@@ -61,10 +65,63 @@ class OccupancyGrid:
         if not self.enabled:
             return torch.ones(points.shape[:-1], dtype=torch.bool, device=points.device)
         index, inside = self.cell_index(points)
-        return ~inside | (self.density.reshape(-1)[index] > self.threshold)
+        occupied = self.hull.reshape(-1)[index] & (self.density.reshape(-1)[index] > self.threshold)
+        return ~inside | occupied
 
     def occupied_fraction(self) -> float:
-        return float((self.density > self.threshold).float().mean())
+        return float((self.hull & (self.density > self.threshold)).float().mean())
+
+    def cell_centres(self) -> torch.Tensor:
+        """(resolution^3, 3) the centres of the cells, in the order of the flat index."""
+        n = self.resolution
+        axis = (torch.arange(n, dtype=torch.float32, device=self.centre.device) + 0.5) / n - 0.5
+        i, j, k = torch.meshgrid(axis, axis, axis, indexing="ij")
+        return self.centre + 2 * self.half_size * torch.stack([i, j, k], -1).reshape(-1, 3)
+
+    @torch.no_grad()
+    def carve(self, c2w: torch.Tensor, K: torch.Tensor, alphas: torch.Tensor) -> float:
+        """Mark empty the cells that some training view sees as background.
+
+        A cell is carved when its centre projects, in some view (OpenGL cameras ``c2w``
+        (N, 4, 4), intrinsics ``K``), onto a pixel whose alpha is 0 in every pixel within
+        the cell's projected radius (the masks are dilated by it, so that a cell the
+        silhouette only grazes is kept). Views whose alpha is 1 everywhere (no silhouette)
+        carve nothing. Returns the fraction of cells left in the hull.
+        """
+        n_views, height, width = alphas.shape
+        centres = self.cell_centres()
+        cell_radius = float(3**0.5 * self.half_size / self.resolution)
+        hull = torch.ones(centres.shape[0], dtype=torch.bool, device=centres.device)
+        for view in range(n_views):
+            alpha = alphas[view].to(centres.device)
+            if bool((alpha > 0).all()):
+                continue
+            pose = c2w[view].to(centres.device)
+            alive = hull.nonzero()[:, 0]  # only the cells still in the hull need a look
+            camera = (centres[alive] - pose[:3, 3]) @ pose[:3, :3]  # OpenGL camera frame
+            depth = -camera[:, 2]
+            in_front = depth > 1e-6
+            if not bool(in_front.any()):
+                continue
+            safe = depth.clamp_min(1e-6)
+            x, y = camera[:, 0] / safe, -camera[:, 1] / safe  # y down, as the pixel rows
+            u = K[0, 0] * x + K[0, 1] * y + K[0, 2]
+            v = K[1, 1] * y + K[1, 2]
+            nearest = max(float(depth[in_front].min()), 1e-6)
+            radius = math.ceil(float(K[0, 0]) * cell_radius / nearest)
+            covered = (
+                torch.nn.functional.max_pool2d(
+                    (alpha > 0).float()[None, None], 2 * radius + 1, stride=1, padding=radius
+                )[0, 0]
+                > 0
+            )
+            column, row = torch.floor(u).long(), torch.floor(v).long()
+            seen = in_front & (column >= 0) & (column < width) & (row >= 0) & (row < height)
+            background = torch.zeros_like(seen)
+            background[seen] = ~covered[row[seen], column[seen]]
+            hull[alive[background]] = False
+        self.hull = hull.reshape(self.hull.shape)
+        return float(hull.float().mean())
 
     # --- updates ----------------------------------------------------------------------
 
@@ -112,6 +169,7 @@ class OccupancyGrid:
             "decay": self.decay,
             "density": self.density.cpu(),
             "enabled": self.enabled,
+            "hull": self.hull.cpu(),
         }
 
     @classmethod
@@ -122,6 +180,7 @@ class OccupancyGrid:
         )  # fmt: skip
         grid.density = state["density"].to(grid.centre.device)
         grid.enabled = bool(state["enabled"])
+        grid.hull = state["hull"].to(grid.centre.device)
         return grid
 
 

@@ -239,9 +239,9 @@ def train_step(
     optimizer.step()
     final = loss_coarse if loss_fine is None else loss_fine
     return {
-        "loss": float(loss),
-        "loss_coarse": float(loss_coarse),
-        "loss_fine": float(final),
+        "loss": float(loss.detach()),
+        "loss_coarse": float(loss_coarse.detach()),
+        "loss_fine": float(final.detach()),
         "psnr": psnr(final.detach()),
     }
     # END SOLUTION

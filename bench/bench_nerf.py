@@ -1,0 +1,182 @@
+"""Benchmark: the course's NeRF trainer beside the original configuration, at equal time.
+
+    python bench/bench_nerf.py [--minutes 5] [--long 15] [--only ROW ...] [--out DIR]
+
+Data: the bundled 100 x 100 Blender-format scene (``data_synthetic/nerf_scene``: 100
+train, 20 test views, white background), the reference implementation. Each row trains in
+a process of its own (so its peak memory is its own) for a budget of training time, then
+renders the 20 test views. Rows:
+
+- ``ours cpu``: the ``cpu`` preset (what ``course nerf train`` and the demo use), for
+  ``--minutes`` and for ``--long`` minutes;
+- ``port``: the original configuration as the widely used PyTorch port of NeRF ships it:
+  8 x 256 MLP, 64 coarse + 128 fine samples with two networks, 1024 rays a batch, Adam at
+  5e-4 (its decay over 250k steps leaves it constant here), ReLU density, a centre crop
+  for its first 500 steps, no occupancy grid;
+- ``small``: the same port with a small network: 4 x 64, 32 + 32 samples, 1024 rays, lr
+  2e-3 (ReLU density, one network per pass);
+- ablations of ``ours cpu``, each changing one thing, for ``--minutes``:
+  ``no encoding`` (positions and directions fed raw: 0 frequencies), ``no hierarchical``
+  (no fine pass: the coarse pass takes all the samples, 128), ``no grid`` (no occupancy
+  grid), ``crop warm-up`` (the first 5% of the budget on the central half of the images).
+
+Columns: steps, steps/s, the PSNR on 2048 fixed test rays after 1, 2, 5 (10, 15) minutes
+of training (the curve), the test PSNR and SSIM of the 20 full test views at the end,
+peak resident memory (MB), and the test PSNR's difference to ``port`` in dB. Training time
+excludes the curve's evaluations and the final renders.
+
+Targets (from the issue): ``ours cpu`` at least 26 dB within 5 minutes and 30 dB within
+15 on a 2-core CPU, beating ``port`` and ``small``; without the encoding clearly worse.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+ROWS = {
+    # name: (preset overrides, network variant)
+    "ours cpu": ({}, None),
+    "port": (
+        {
+            "depth": 8, "width": 256, "skips": (4,), "pos_freqs": 10, "dir_freqs": 4,
+            "n_coarse": 64, "n_fine": 128, "separate_fine": True, "batch_rays": 1024,
+            "lr": 5e-4, "lr_final": 5e-4, "occupancy_grid": False,
+            "precrop_steps": 500, "precrop_budget": 0.0,
+        },
+        "relu",
+    ),
+    "small": (
+        {
+            "depth": 4, "width": 64, "skips": (), "pos_freqs": 10, "dir_freqs": 4,
+            "n_coarse": 32, "n_fine": 32, "separate_fine": True, "batch_rays": 1024,
+            "lr": 2e-3, "lr_final": 2e-3, "occupancy_grid": False, "precrop_budget": 0.0,
+        },
+        "relu",
+    ),
+    "no encoding": ({"pos_freqs": 0, "dir_freqs": 0}, None),
+    "no hierarchical": ({"n_coarse": 128, "n_fine": 0}, None),
+    "no grid": ({"occupancy_grid": False}, None),
+    "crop warm-up": ({"precrop_budget": 0.05}, None),
+}  # fmt: skip
+
+
+def relu_nerf():
+    """The reference NeRF with the port's ReLU density (dead where its input is negative)."""
+    import torch
+    import torch.nn.functional as F
+
+    from solutions.nerf.encoding import positional_encoding
+    from solutions.nerf.model import NeRF
+
+    class ReluNeRF(NeRF):
+        def forward(self, x, d):
+            gamma_x = positional_encoding(x, self.pos_freqs)
+            h = gamma_x
+            for i, layer in enumerate(self.layers):
+                h = F.relu(layer(h))
+                if i in self.skips:
+                    h = torch.cat([gamma_x, h], dim=-1)
+            sigma = F.relu(self.sigma_head(h)[..., 0])
+            gamma_d = positional_encoding(F.normalize(d, dim=-1), self.dir_freqs)
+            h = F.relu(self.view(torch.cat([self.feature(h), gamma_d], dim=-1)))
+            return torch.sigmoid(self.rgb_head(h)), sigma
+
+    return ReluNeRF
+
+
+def run_one(name: str, minutes: float, out: Path, seed: int) -> dict:
+    """Train row ``name`` in this process; returns its metrics and peak memory."""
+    from course import impl
+    from course.provided.nerf_train import TrainOptions, train
+    from data_synthetic import NERF_SCENE_DIR
+
+    impl.use_solutions()
+    overrides, variant = ROWS[name]
+    network = relu_nerf() if variant == "relu" else None
+    options = TrainOptions(
+        data=NERF_SCENE_DIR, out=out, preset="cpu", max_minutes=minutes, seed=seed,
+        progress=False, orbit=False, overrides=dict(overrides), network=network,
+    )  # fmt: skip
+    metrics = train(options)
+    metrics["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return metrics
+
+
+def at(curve: list[dict], seconds: float) -> float | None:
+    """The curve's PSNR at the last point no later than ``seconds`` (None if it ended before)."""
+    if not curve or curve[-1]["seconds"] < seconds - 5:
+        return None
+    return max((p for p in curve if p["seconds"] <= seconds + 1e-6), key=lambda p: p["seconds"])[
+        "psnr"
+    ]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--minutes", type=float, default=5.0, help="budget of every row")
+    parser.add_argument("--long", type=float, default=15.0, help="the long run of ours (0: none)")
+    parser.add_argument("--only", nargs="*", choices=list(ROWS), help="rows to run")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=None, help="keep the runs here")
+    parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one row, print JSON
+    args = parser.parse_args()
+
+    if args.one:
+        metrics = run_one(args.one, args.minutes, args.out, args.seed)
+        print("METRICS " + json.dumps(metrics))
+        return
+
+    runs = [(name, args.minutes) for name in (args.only or ROWS)]
+    if args.long and (not args.only or "ours cpu" in args.only):
+        runs.insert(1, ("ours cpu", args.long))
+    base = args.out or Path(tempfile.mkdtemp(prefix="bench_nerf_"))
+    results = []
+    for name, minutes in runs:
+        out = base / f"{name.replace(' ', '_')}_{minutes:g}min"
+        print(f"training {name} for {minutes:g} min ...", file=sys.stderr, flush=True)
+        command = [sys.executable, __file__, "--one", name, "--minutes", str(minutes),
+                   "--out", str(out), "--seed", str(args.seed)]  # fmt: skip
+        text = subprocess.run(command, check=True, capture_output=True, text=True).stdout
+        line = next(x for x in text.splitlines() if x.startswith("METRICS "))
+        results.append((name, minutes, json.loads(line[len("METRICS ") :])))
+
+    port = next((m["test_psnr"] for n, _, m in results if n == "port"), None)
+    marks = [60, 120, 300] + ([600, 900] if args.long >= 15 else [])
+    header = (
+        ["row", "min", "steps", "steps/s"]
+        + [f"@{s // 60}min" for s in marks]
+        + ["test PSNR", "SSIM", "peak MB", "vs port"]
+    )
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for name, minutes, m in results:
+        curve = [at(m["curve"], s) for s in marks]
+        cells = [
+            name, f"{minutes:g}", str(m["iterations"]), f"{m['iterations_per_second']:.2f}",
+            *("" if v is None else f"{v:.2f}" for v in curve),
+            f"{m['test_psnr']:.2f}", f"{m['test_ssim']:.3f}", f"{m['peak_mb']:.0f}",
+            "" if port is None else f"{m['test_psnr'] - port:+.2f} dB",
+        ]  # fmt: skip
+        print("| " + " | ".join(cells) + " |")
+    for name, minutes, m in results:
+        if "occupancy" in m:
+            o = m["occupancy"]
+            print(
+                f"{name} {minutes:g} min: occupancy grid {100 * o['occupied_fraction']:.1f}% "
+                f"occupied, {100 * o['samples_evaluated_fraction']:.1f}% of the samples "
+                "evaluated by the MLP"
+            )
+    print(f"runs in {base}/")
+
+
+if __name__ == "__main__":
+    main()
