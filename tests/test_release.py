@@ -89,8 +89,8 @@ def release_texts(release: Path) -> dict[str, str]:
         if path.is_file():
             try:
                 texts[str(path.relative_to(release))] = path.read_text()
-            except UnicodeDecodeError:  # the images of the building
-                assert path.suffix == ".png", path
+            except UnicodeDecodeError:  # the images, and the NeRF scene's depth maps
+                assert path.suffix in (".png", ".npy"), path
     return texts
 
 
