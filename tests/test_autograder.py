@@ -83,7 +83,8 @@ def test_stubs_score_zero_with_one_line_failures(stub_run):
     for test in tests:
         message = test["output"]
         assert "\n" not in message and "Traceback" not in message, message
-        assert re.fullmatch(r"\w+ in course/sfm/\w+\.py is not implemented yet", message), message
+        stub = r"[\w.]+ in course/\w+/\w+\.py is not implemented yet"  # Class.method too
+        assert re.fullmatch(stub, message), message
 
 
 def test_gradescope_results_are_valid(reference_run, stub_run):
