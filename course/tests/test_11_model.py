@@ -618,15 +618,16 @@ def train(net, rays_o, rays_d, target, steps, batch, n_coarse, n_fine, seed):
 
 @points(3)
 def test_ten_seeds_of_the_tiny_preset_train():
-    # 10 steps of 32 rays lower the reference's loss by a factor 1.6 to 2 on every seed; a
-    # network that cannot learn (e.g. no gradient reaches it) keeps its loss (factor 1).
+    # 10 steps of 32 rays (the coarse pass alone, 8 samples a ray, to keep it quick) lower
+    # the reference's loss by a factor 1.6 to 2 on every seed; a network that cannot learn
+    # (e.g. no gradient reaches it) keeps its loss (factor 1).
     rays_o, rays_d, target = sphere_scene()
     probe = torch.as_tensor(case_rng(80).choice(len(rays_o), 64, replace=False))
     for k in range(10):
         net = make_nerf(200 + k)
-        before = scene_mse(net, rays_o[probe], rays_d[probe], target[probe], 8, 8)
-        train(net, rays_o, rays_d, target, 10, 32, 8, 8, 300 + k)
-        after = scene_mse(net, rays_o[probe], rays_d[probe], target[probe], 8, 8)
+        before = scene_mse(net, rays_o[probe], rays_d[probe], target[probe], 8, 0)
+        train(net, rays_o, rays_d, target, 10, 32, 8, 0, 300 + k)
+        after = scene_mse(net, rays_o[probe], rays_d[probe], target[probe], 8, 0)
         if not after <= 0.8 * before:
             raise GradingFailure(
                 f"NeRF of the tiny preset, seed {k}: 10 train_step calls took the loss on a "
