@@ -19,6 +19,9 @@ class GradingRun:
     results: dict
 
     def tests(self, module_prefix: str = "") -> list[dict]:
+        # "Module 1" names module 1, not modules 10 and 11: a number ends at the colon.
+        if module_prefix[-1:].isdigit():
+            module_prefix += ":"
         return [t for t in self.results["tests"] if t["name"].startswith(module_prefix)]
 
 
