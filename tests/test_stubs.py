@@ -61,7 +61,7 @@ class Model:
     )
     assert (
         "            raise NotImplementedError("
-        '"forward in course/sfm/example.py is not implemented yet")' in stub
+        '"Model.forward in course/sfm/example.py is not implemented yet")' in stub
     )
     assert "        return 0" in stub
     namespace: dict = {}
