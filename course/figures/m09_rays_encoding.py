@@ -158,9 +158,7 @@ def encoding_figure(encoding, num_freqs=4, image_freqs=8):
     ax.set_yticks(range(0, 2 * image_freqs, 2))
     ax.set_yticklabels([f"sin $2^{{{k}}}\\pi x$" for k in range(image_freqs)], fontsize=8)
     ax.set_xlabel("x")
-    ax.set_title(
-        f"All {2 * image_freqs} features of gamma(x), L = {image_freqs} (x itself left out)"
-    )
+    ax.set_title(f"gamma(x), L = {image_freqs}: a sin row, then a cos row, per frequency")
     return figure
 
 
@@ -267,7 +265,7 @@ def render(context) -> Section:
         ),
     ):
         start = time.perf_counter()
-        image, curve = fit_image(truth, encode)
+        image, curve = fit_image(truth, encode, steps=ABLATION_STEPS)
         seconds = time.perf_counter() - start
         fits[name] = (image, curve)
         inputs = 2 if encode is None else encoding.encoded_size(2, ABLATION_FREQS)
