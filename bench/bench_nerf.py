@@ -1,6 +1,7 @@
 """Benchmark: the course's NeRF trainer beside the original configuration, at equal time.
 
     python bench/bench_nerf.py [--minutes 5] [--long 15] [--only ROW ...] [--out DIR]
+    python bench/bench_nerf.py --profile [--steps 30]
 
 Data: the bundled 100 x 100 Blender-format scene (``data_synthetic/nerf_scene``: 100
 train, 20 test views, white background), the reference implementation. Each row trains in
@@ -24,6 +25,12 @@ Columns: steps, steps/s, the PSNR on 2048 fixed test rays after 1, 2, 5 (10, 15)
 of training (the curve), the test PSNR and SSIM of the 20 full test views at the end,
 peak resident memory (MB), and the test PSNR's difference to ``port`` in dB. Training time
 excludes the curve's evaluations and the final renders.
+
+``--profile`` splits the time of one training step of ``ours cpu`` (after a short
+training, so that the occupancy grid has found the empty space) between sampling
+(``sample_along_rays``, ``sample_pdf``), the MLP's forward pass (the grid's lookups
+included), volume rendering, the backward pass and the optimizer, as the median over
+``--steps`` steps of the same code path as ``train_step``.
 
 Targets (from the issue): ``ours cpu`` at least 26 dB within 5 minutes and 30 dB within
 15 on a 2-core CPU, beating ``port`` and ``small``; without the encoding clearly worse.
@@ -111,6 +118,94 @@ def run_one(name: str, minutes: float, out: Path, seed: int) -> dict:
     return metrics
 
 
+def profile(steps: int, warm_up: int = 300) -> None:
+    """Print the median time of each part of a training step (see the module docstring)."""
+    import statistics
+    import time
+
+    import torch
+    import torch.nn.functional as F
+
+    from course import impl
+    from course.provided import nerf_train
+    from course.provided.nerf_config import PRESETS
+    from course.provided.occupancy import OccupancyGrid, SkipEmpty
+    from data_synthetic import NERF_SCENE_DIR
+
+    impl.use_solutions()
+    from solutions.nerf import model as model_module
+    from solutions.nerf import rendering
+
+    device = nerf_train.pick_device()
+    preset = PRESETS["cpu"]
+    views = nerf_train.load_views(NERF_SCENE_DIR, "train", device)
+    coarse, _ = nerf_train.build_models(preset, device)
+    centre, half_size = nerf_train.scene_cube(views.c2w, views.far)
+    grid = OccupancyGrid(centre, half_size, preset.grid_resolution, device=device)
+    grid.carve(views.c2w, views.K, views.alphas)
+    field = SkipEmpty(coarse, grid)
+    optimizer = torch.optim.Adam(coarse.parameters(), lr=preset.lr)
+    rays_o, rays_d = views.rays_o.reshape(-1, 3), views.rays_d.reshape(-1, 3)
+    target = views.rgb.reshape(-1, 3)
+    generator = torch.Generator().manual_seed(0)
+    for step in range(warm_up):
+        index = torch.randint(len(rays_o), (preset.batch_rays,), generator=generator)
+        model_module.train_step(field, None, optimizer, rays_o[index], rays_d[index],
+                                target[index], views.near, views.far, preset.n_coarse,
+                                preset.n_fine, True, generator)  # fmt: skip
+        if step % 16 == 15:
+            grid.refresh(nerf_train._density_fn(coarse), 1 / 64, generator)
+    per_step: dict[str, list[float]] = {}
+    current: dict[str, float] = {}
+
+    def timed(name, function, *args, **kwargs):
+        start = time.perf_counter()
+        result = function(*args, **kwargs)
+        current[name] = current.get(name, 0.0) + time.perf_counter() - start
+        return result
+
+    for _ in range(steps):
+        index = torch.randint(len(rays_o), (preset.batch_rays,), generator=generator)
+        o, d, rgb = rays_o[index], rays_d[index], target[index]
+        current.clear()
+        start = time.perf_counter()
+        optimizer.zero_grad(set_to_none=True)
+        t = timed("sampling", rendering.sample_along_rays, views.near, views.far, len(o),
+                  preset.n_coarse, True, generator)  # fmt: skip
+        outputs = []
+        for fine_pass in (False, True):
+            if fine_pass:
+                middles = 0.5 * (t[:, 1:] + t[:, :-1])
+                weights = outputs[0]["weights"][:, 1:-1]
+                t_fine = timed("sampling", rendering.sample_pdf, middles, weights, preset.n_fine,
+                               False, generator)  # fmt: skip
+                t = torch.sort(torch.cat([t, t_fine], 1), 1).values
+            points = o[:, None] + t[..., None] * d[:, None]
+            colour, sigma = timed("MLP forward", field, points, d[:, None].expand_as(points))
+            outputs.append(
+                timed("volume rendering", rendering.volume_render, colour, sigma, t, d, True)
+            )
+        loss = F.mse_loss(outputs[0]["rgb"], rgb) + F.mse_loss(outputs[1]["rgb"], rgb)
+        timed("backward", loss.backward)
+        timed("optimizer", optimizer.step)
+        current["step"] = time.perf_counter() - start
+        for name, value in current.items():
+            per_step.setdefault(name, []).append(value)
+    total = statistics.median(per_step["step"])
+    evaluated = 100 * field.evaluated / max(field.asked, 1)
+    print(
+        f"one step of ours cpu ({preset.batch_rays} rays, {preset.n_coarse} + {preset.n_fine} "
+        f"samples, grid {100 * grid.occupied_fraction():.1f}% occupied, {evaluated:.0f}% of "
+        "the samples evaluated):"
+    )
+    print("| part | median ms | share |")
+    print("|---|---|---|")
+    for name in ("sampling", "MLP forward", "volume rendering", "backward", "optimizer"):
+        value = statistics.median(per_step[name])
+        print(f"| {name} | {1000 * value:.1f} | {100 * value / total:.0f}% |")
+    print(f"| whole step | {1000 * total:.1f} | 100% |")
+
+
 def at(curve: list[dict], seconds: float) -> float | None:
     """The curve's PSNR at the last point no later than ``seconds`` (None if it ended before)."""
     if not curve or curve[-1]["seconds"] < seconds - 5:
@@ -127,9 +222,14 @@ def main() -> None:
     parser.add_argument("--only", nargs="*", choices=list(ROWS), help="rows to run")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="keep the runs here")
+    parser.add_argument("--profile", action="store_true", help="time the parts of a step")
+    parser.add_argument("--steps", type=int, default=30, help="steps timed by --profile")
     parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one row, print JSON
     args = parser.parse_args()
 
+    if args.profile:
+        profile(args.steps)
+        return
     if args.one:
         metrics = run_one(args.one, args.minutes, args.out, args.seed)
         print("METRICS " + json.dumps(metrics))

@@ -115,7 +115,8 @@ def scene_cube(c2w: torch.Tensor, far: float) -> tuple[torch.Tensor, float]:
     viewing axis (least squares), reaching ``far`` from the nearest camera along its axis.
 
     For the Blender scenes (cameras at radius 4 looking at the origin, far 6) it is the
-    cube of half-size 2 around the origin. Points outside it are always evaluated.
+    cube of half-size 2 around the origin (their objects lie within 1.5 of it). With the
+    occupancy grid, points outside it are empty.
     """
     centres = c2w[:, :3, 3].double()
     axes = -c2w[:, :3, 2].double()

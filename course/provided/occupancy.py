@@ -3,8 +3,13 @@
 The grid covers a cube around the scene and keeps, per cell, a running maximum of the
 density the network gave there. A sample in a cell whose density is below a threshold is
 not sent through the MLP: it gets density 0 (and colour 0, which then does not matter).
-Samples outside the cube are always evaluated, so the grid changes only the speed, never
-what can be learned outside it.
+The cube is the scene's box: samples outside it are empty too, as nerfacc treats the
+points outside its axis-aligned box (the trainer sizes the cube so that it holds
+everything the cameras look at: ``nerf_train.scene_cube``).
+
+The grid starts as the visual hull of the training views' silhouettes where the images
+have an alpha channel (``carve``: a cell that projects onto the background of some view is
+empty), and occupied everywhere else.
 
 The densities come from two places, both cheap:
 - every sample the training steps evaluate is recorded (``SkipEmpty.forward``), and
@@ -61,12 +66,12 @@ class OccupancyGrid:
         return (ijk[..., 0] * n + ijk[..., 1]) * n + ijk[..., 2], inside
 
     def occupied(self, points: torch.Tensor) -> torch.Tensor:
-        """Bool (...,): True where a point must be evaluated (occupied, or outside)."""
+        """Bool (...,): True where a point must be evaluated (in an occupied cell)."""
         if not self.enabled:
             return torch.ones(points.shape[:-1], dtype=torch.bool, device=points.device)
         index, inside = self.cell_index(points)
         occupied = self.hull.reshape(-1)[index] & (self.density.reshape(-1)[index] > self.threshold)
-        return ~inside | occupied
+        return inside & occupied
 
     def occupied_fraction(self) -> float:
         return float((self.hull & (self.density > self.threshold)).float().mean())
