@@ -19,7 +19,7 @@ import pytest
 
 from course import figures
 from course.figures import Section, Table, to_html, to_markdown
-from data_synthetic import BUNDLED_DIR
+from data_synthetic import BUNDLED_DIR, NERF_SCENE_DIR
 
 from .test_cli import course
 
@@ -28,9 +28,13 @@ matplotlib.use("Agg")
 
 @pytest.fixture
 def project(project_copy):
-    """A copy of the project with the bundled building's images (the figures draw them)."""
+    """A copy of the project with the images of the bundled building and NeRF scene (the
+    figures draw them, and the NeRF modules train on the scene)."""
     for image in BUNDLED_DIR.glob("*.png"):
         shutil.copy(image, project_copy / "data_synthetic" / BUNDLED_DIR.name / image.name)
+    for image in NERF_SCENE_DIR.glob("*/*.png"):
+        relative = image.relative_to(NERF_SCENE_DIR)
+        shutil.copy(image, project_copy / "data_synthetic" / NERF_SCENE_DIR.name / relative)
     return project_copy
 
 
@@ -136,8 +140,11 @@ def test_a_module_that_raises_is_marked_failed_and_the_next_ones_go_on(project):
     done = course("figures", "--out", str(out), cwd=project)
     assert done.returncode == 0, done.stderr[-3000:]
     n = len(figures.MODULES)
+    # Besides the SfM modules that need module 2, the NeRF modules (9 on) are stubs.
+    nerf = sum(int(name[1:3]) >= 9 for name in figures.MODULES)
     assert done.stdout.strip().splitlines()[-1] == (
-        f"2 of {n} modules not implemented yet, 4 skipped, 1 failed: see {out / 'REPORT.md'}"
+        f"{2 + nerf} of {n} modules not implemented yet, 4 skipped, 1 failed: "
+        f"see {out / 'REPORT.md'}"
     )
     sections = sections_of((out / "REPORT.md").read_text())
     assert sections["Module 2: RANSAC"] == (

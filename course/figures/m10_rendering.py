@@ -75,12 +75,12 @@ def _surface(render_pass: dict) -> float:
 def draw_ray_weights(ray: dict, view=TEST_VIEW, pixel=PIXEL):
     """The test view with the pixel marked, the coarse weights and the fine samples."""
     figure = plt.figure(figsize=(14, 5.5))
-    grid = figure.add_gridspec(2, 2, width_ratios=(1, 2.6), hspace=0.45, wspace=0.15)
+    grid = figure.add_gridspec(2, 2, width_ratios=(1, 2.6), hspace=0.45, wspace=0.22)
     ax = figure.add_subplot(grid[:, 0])
     ax.imshow(ray["image"])
     row, column = pixel
     ax.scatter([column + 0.5], [row + 0.5], s=120, facecolors="none", edgecolors="red")
-    ax.set_title(f"test view {view}, pixel (row {row}, column {column})")
+    ax.set_title(f"test view {view}\npixel (row {row}, column {column})")
     ax.set_xticks([])
     ax.set_yticks([])
 
