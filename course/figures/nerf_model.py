@@ -35,6 +35,7 @@ NERF_PRESET = "cpu"
 # (test views, orbit frames) by preset. The tiny preset is the tests'.
 EVALUATION = {"tiny": (2, 4)}
 DEFAULT_EVALUATION = (5, 20)
+ORBIT_DOWNSCALE = 2  # the orbit is rendered at half the resolution, shown at full size
 MINUTES_VARIABLE = "COURSE_NERF_MINUTES"
 PRESET_VARIABLE = "COURSE_NERF_PRESET"
 FOLDER = "nerf"  # under the figures' output folder
@@ -77,7 +78,7 @@ def cache_key(data_dir: Path = NERF_SCENE_DIR) -> dict:
         "code": _hash_files((impl.ROOT / tree / "nerf").glob("*.py")),
         "preset": preset,
         "max_minutes": minutes,
-        "evaluation": list(EVALUATION.get(preset, DEFAULT_EVALUATION)),
+        "evaluation": [*EVALUATION.get(preset, DEFAULT_EVALUATION), ORBIT_DOWNSCALE],
         "data": _hash_files(Path(data_dir).glob("transforms_*.json")),
     }
 
@@ -165,8 +166,9 @@ def _subset(views, count: int):
 def _evaluate(folder: Path, data_dir: Path) -> dict:
     """Score the checkpoint on a few test views and render the orbit GIF (:data:`EVALUATION`).
 
-    The trainer's own evaluation renders every test view and a 40-frame orbit; this is
-    the same (``write_renders``) on fewer views, so that the demo keeps to its budget.
+    The trainer's own evaluation renders every test view and a 40-frame orbit at full
+    resolution; this is the same (``write_renders``) on fewer views, and a shorter orbit at
+    half resolution, so that the demo keeps to its budget.
     """
     import time
 
@@ -183,13 +185,46 @@ def _evaluate(folder: Path, data_dir: Path) -> dict:
     views = load_views(data_dir, "test", "cpu")
     n_views, n_frames = EVALUATION.get(preset.name, DEFAULT_EVALUATION)
     chosen = _subset(views, n_views)
-    metrics = write_renders(
-        folder, chosen, coarse, fine, grid, preset, orbit=True, orbit_frames=n_frames
+    metrics = write_renders(folder, chosen, coarse, fine, grid, preset, orbit=False)
+    metrics["orbit"] = _render_orbit(
+        folder / "orbit.gif", views, coarse, fine, grid, preset, n_frames
     )
     metrics["test_views"] = chosen.names
     metrics["test_views_total"] = views.count
     metrics["evaluation_seconds"] = time.perf_counter() - start
     return metrics
+
+
+def _render_orbit(path: Path, views, coarse, fine, grid, preset, n_frames: int) -> str:
+    """The trainer's orbit (``orbit_poses``) rendered at 1 / ORBIT_DOWNSCALE of the views'
+    resolution (K scaled with it), each pixel repeated back to full size, as a GIF."""
+    import imageio.v3 as iio
+    import numpy as np
+    import torch
+    from tqdm.auto import tqdm
+
+    from course.provided.nerf_train import orbit_poses, render_image
+    from course.provided.occupancy import SkipEmpty
+
+    model = impl.load("nerf.model")
+    rays = impl.load("nerf.rays")
+    s = ORBIT_DOWNSCALE
+    K = views.K.clone()
+    K[:2] /= s
+    height, width = views.height // s, views.width // s
+    fields = [m if grid is None or m is None else SkipEmpty(m, grid, record=False)
+              for m in (coarse, fine)]  # fmt: skip
+    for module in fields:
+        if module is not None:
+            module.eval()
+    frames = []
+    for pose in tqdm(orbit_poses(views.c2w, n_frames), desc="orbit", leave=False):
+        o, d = rays.get_rays(height, width, K, pose)
+        image = render_image(model, *fields, o, d, views.near, views.far, preset)["rgb"]
+        full = image.repeat_interleave(s, dim=0).repeat_interleave(s, dim=1)
+        frames.append((torch.clamp(full, 0, 1).numpy() * 255 + 0.5).astype(np.uint8))
+    iio.imwrite(path, np.stack(frames), duration=80, loop=0)
+    return path.name
 
 
 def _load_or_train(folder: Path, data_dir: Path) -> TrainedNeRF:
