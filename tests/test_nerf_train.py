@@ -30,6 +30,7 @@ from course.provided.metrics import image_psnr, psnr
 from course.provided.nerf_config import PRESETS
 from course.provided.nerf_train import (
     CHECKPOINT,
+    CHECKPOINT_KEYS,
     TrainingError,
     TrainOptions,
     load_checkpoint,
@@ -489,11 +490,12 @@ def test_a_collapse_stops_training(iterations, stopped_at, scene, tmp_path, monk
 
 def test_a_failed_save_keeps_the_previous_checkpoint_and_leaves_no_temporary(tmp_path):
     path = tmp_path / CHECKPOINT
-    save_checkpoint(path, {"step": 1, "weights": torch.ones(3)})
-    save_checkpoint(path, {"step": 2, "weights": torch.full((3,), 2.0)})
+    keys = dict.fromkeys(CHECKPOINT_KEYS)  # what load_checkpoint requires of a checkpoint
+    save_checkpoint(path, {**keys, "step": 1, "weights": torch.ones(3)})
+    save_checkpoint(path, {**keys, "step": 2, "weights": torch.full((3,), 2.0)})
     assert load_checkpoint(path, "cpu")["step"] == 2
     with pytest.raises((AttributeError, TypeError, pickle.PicklingError)):
-        save_checkpoint(path, {"step": 3, "unsaveable": lambda: None})
+        save_checkpoint(path, {**keys, "step": 3, "unsaveable": lambda: None})
     assert load_checkpoint(path, "cpu")["step"] == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == [CHECKPOINT]
 

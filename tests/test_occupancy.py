@@ -301,7 +301,7 @@ def test_refresh_decays_every_cell_and_probes_a_fraction_at_points_inside_them()
     generator = torch.Generator().manual_seed(0)
     grid.refresh(density, fraction=0.25, generator=generator)
     (points,) = probes
-    assert points.shape == (16, 3)  # a quarter of the 64 cells (drawn with replacement)
+    assert points.shape == (16, 3)  # a quarter of the 64 cells of the hull (all of them)
     index, inside = grid.cell_index(points)
     assert bool(inside.all())
     flat = grid.density.reshape(-1)
@@ -313,12 +313,14 @@ def test_refresh_decays_every_cell_and_probes_a_fraction_at_points_inside_them()
     torch.testing.assert_close(flat[unprobed], torch.full_like(flat[unprobed], 0.9))
     if not probed[0]:
         assert math.isinf(float(flat[0]))  # not decayed: still unknown
-    # A probe that finds nothing lowers no cell below its decayed value, and a cell the
-    # probe finds dense comes back from empty.
+    # Cells the probe finds dense come back from empty; cells outside the hull (known
+    # empty) are never probed, and fraction 1 probes every cell of the hull once.
     grid.density.fill_(0.0)
+    grid.hull.reshape(-1)[:32] = False
     grid.refresh(lambda p: torch.full(p.shape[:1], 2.0), fraction=1.0, generator=generator)
-    assert 0 < grid.occupied_fraction() < 1
-    assert grid.occupied_fraction() == pytest.approx(float((grid.density == 2.0).float().mean()))
+    flat = grid.density.reshape(-1)
+    assert bool((flat[32:] == 2.0).all()) and bool((flat[:32] == 0.0).all())
+    assert grid.occupied_fraction() == pytest.approx(0.5)
 
 
 def test_state_round_trip_through_a_saved_file(train_views):

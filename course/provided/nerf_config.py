@@ -32,6 +32,9 @@ class Preset:
     iterations: int  # the budget in steps when no --max-minutes is given
     occupancy_grid: bool  # skip empty space with an occupancy grid
     grid_resolution: int = 64
+    # The grid's density test (a cell is empty when the network's density there is low)
+    # starts after this fraction of the budget; the silhouettes' hull applies from the start.
+    grid_warmup: float = 0.1
     # Centre-crop warm-up: the first part of training draws rays from the central
     # ``precrop_size`` of each image only (the object, not the white around it). Sized by
     # a fraction of the budget (``precrop_budget``); ``precrop_steps`` (a fixed number of

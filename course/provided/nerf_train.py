@@ -38,6 +38,8 @@ from .nerf_config import PRESETS, Preset
 from .occupancy import OccupancyGrid, SkipEmpty
 
 CHECKPOINT = "checkpoint.pt"
+CHECKPOINT_KEYS = ("preset", "coarse", "fine", "optimizer", "grid", "step", "seconds", "curve")
+MAX_PROBES = 1 << 16  # cells of the occupancy grid probed per refresh (every 16 steps)
 
 
 class TrainingError(RuntimeError):
@@ -183,8 +185,12 @@ def _density_fn(model):
 def save_checkpoint(path: Path, state: dict) -> None:
     """Write ``state`` to ``path`` atomically (a temporary file, then a rename)."""
     temporary = path.with_name(path.name + ".tmp")
-    torch.save(state, temporary)
-    os.replace(temporary, path)
+    try:
+        torch.save(state, temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 def load_checkpoint(path: Path, device) -> dict:
@@ -192,9 +198,13 @@ def load_checkpoint(path: Path, device) -> dict:
     if not path.is_file():
         raise TrainingError(f"{path}: no such checkpoint")
     try:
-        return torch.load(path, map_location=device, weights_only=False)
+        state = torch.load(path, map_location=device, weights_only=False)
     except Exception as error:  # a truncated or foreign file
         raise TrainingError(f"{path}: not a NeRF checkpoint ({type(error).__name__})") from None
+    missing = [key for key in CHECKPOINT_KEYS if not isinstance(state, dict) or key not in state]
+    if missing:
+        raise TrainingError(f"{path}: not a NeRF checkpoint (no {', '.join(missing)})")
+    return state
 
 
 def models_from_checkpoint(state: dict, device):
@@ -430,12 +440,20 @@ def train(options: TrainOptions) -> dict:
         centre, half_size = scene_cube(train_views.c2w.cpu(), train_views.far)
         grid = OccupancyGrid(centre, half_size, preset.grid_resolution, device=device)
         grid.carve(train_views.c2w, train_views.K, train_views.alphas)
+        grid.use_density = False  # until the warm-up ends
 
     out.mkdir(parents=True, exist_ok=True)
     checkpoint_path = out / CHECKPOINT
     step, elapsed, curve = 0, 0.0, []
     if options.resume and checkpoint_path.is_file():
         state = load_checkpoint(checkpoint_path, device)
+        if state["preset"]["name"] != preset.name:
+            raise TrainingError(
+                f"{checkpoint_path} was trained with --preset {state['preset']['name']}, "
+                f"not {preset.name}"
+            )
+        if "generator" in state:
+            generator.set_state(state["generator"].to(generator.get_state().device))
         coarse.load_state_dict(state["coarse"])
         if fine is not None and state.get("fine") is not None:
             fine.load_state_dict(state["fine"])
@@ -465,6 +483,7 @@ def train(options: TrainOptions) -> dict:
             "seconds": elapsed,
             "budget_s": budget_s,
             "curve": curve,
+            "generator": generator.get_state(),
             "data": str(Path(options.data).resolve()),
             "downscale": options.downscale,
             "implementation": impl.implementation(),
@@ -481,6 +500,8 @@ def train(options: TrainOptions) -> dict:
     best_psnr, last_checkpoint, last_curve = -math.inf, elapsed, elapsed - options.curve_every_s
 
     def record_curve() -> None:
+        if not _all_finite((coarse, fine)):
+            raise TrainingError(_diverged(step, checkpoint_path))
         value = _probe_psnr(model_module, fields, probe, test_views, preset)
         curve.append({"seconds": elapsed, "step": step, "psnr": value})
 
@@ -521,7 +542,10 @@ def train(options: TrainOptions) -> dict:
                 raise TrainingError(_diverged(step, checkpoint_path))
             step += 1
             if grid is not None and step % 16 == 0:
-                grid.refresh(_density_fn(coarse), fraction=1 / 64, generator=generator)
+                grid.use_density = progress_fraction() >= preset.grid_warmup
+                hull_cells = max(int(grid.hull.sum()), 1)
+                fraction = min(1.0, MAX_PROBES / hull_cells)
+                grid.refresh(_density_fn(coarse), fraction=fraction, generator=generator)
             elapsed += time.perf_counter() - started
             recent.append(stats["psnr"])
             recent = recent[-50:]
@@ -532,8 +556,10 @@ def train(options: TrainOptions) -> dict:
                 raise TrainingError(
                     f"training collapsed: after {step} steps the training PSNR is "
                     f"{best_psnr:.2f} dB, no better than a constant colour ({baseline:.2f} dB); "
-                    f"try another --seed (the last good checkpoint is {checkpoint_path})"
-                )
+                    "try another --seed"
+                    + (f" (the last good checkpoint is {checkpoint_path})"
+                       if checkpoint_path.is_file() else "")
+                )  # fmt: skip
             if elapsed - last_curve >= options.curve_every_s:
                 record_curve()
                 last_curve = elapsed
@@ -611,6 +637,8 @@ def run(args) -> int:
         if args.nerf_command == "train":
             if not Path(args.data).is_dir():
                 raise ValueError(f"{args.data}: dataset folder does not exist")
+            if args.iterations is not None and args.iterations < 1:
+                raise ValueError(f"--iterations must be at least 1, got {args.iterations}")
             if args.downscale < 1:
                 raise ValueError(f"--downscale must be at least 1, got {args.downscale}")
             options = TrainOptions(

@@ -54,6 +54,9 @@ class OccupancyGrid:
         # The visual hull: False where a training view's silhouette shows the cell empty.
         self.hull = torch.ones((self.resolution,) * 3, dtype=torch.bool, device=self.centre.device)
         self.enabled = True
+        # Whether low density empties a cell (the trainer turns it on after a warm-up, so
+        # that cells are not emptied while the network has not found the geometry yet).
+        self.use_density = True
 
     # --- cells ---------------------------------------------------------------------
 
@@ -70,11 +73,14 @@ class OccupancyGrid:
         if not self.enabled:
             return torch.ones(points.shape[:-1], dtype=torch.bool, device=points.device)
         index, inside = self.cell_index(points)
-        occupied = self.hull.reshape(-1)[index] & (self.density.reshape(-1)[index] > self.threshold)
+        occupied = self.hull.reshape(-1)[index]
+        if self.use_density:
+            occupied = occupied & (self.density.reshape(-1)[index] > self.threshold)
         return inside & occupied
 
     def occupied_fraction(self) -> float:
-        return float((self.hull & (self.density > self.threshold)).float().mean())
+        occupied = self.hull & (self.density > self.threshold) if self.use_density else self.hull
+        return float(occupied.float().mean())
 
     def cell_centres(self) -> torch.Tensor:
         """(resolution^3, 3) the centres of the cells, in the order of the flat index."""
@@ -148,13 +154,17 @@ class OccupancyGrid:
 
     @torch.no_grad()
     def refresh(self, density_fn, fraction: float, generator=None) -> None:
-        """Decay every cell, then probe ``fraction`` of them at one random point each."""
+        """Decay every cell, then probe ``fraction`` of the cells in the hull (cells
+        outside it are known empty) at one random point each."""
         finite = torch.isfinite(self.density)
         self.density[finite] *= self.decay
-        n_cells = self.density.numel()
-        count = max(1, int(fraction * n_cells))
+        candidates = self.hull.reshape(-1).nonzero()[:, 0]
+        if candidates.numel() == 0:
+            return
         device = self.density.device
-        index = torch.randint(n_cells, (count,), generator=generator, device=device)
+        count = max(1, int(fraction * candidates.numel()))
+        pick = torch.randperm(candidates.numel(), generator=generator, device=device)[:count]
+        index = candidates[pick]
         n = self.resolution
         ijk = torch.stack([index // (n * n), (index // n) % n, index % n], dim=-1).float()
         jitter = torch.rand((count, 3), generator=generator, device=device)
@@ -175,6 +185,7 @@ class OccupancyGrid:
             "density": self.density.cpu(),
             "enabled": self.enabled,
             "hull": self.hull.cpu(),
+            "use_density": self.use_density,
         }
 
     @classmethod
@@ -186,6 +197,7 @@ class OccupancyGrid:
         grid.density = state["density"].to(grid.centre.device)
         grid.enabled = bool(state["enabled"])
         grid.hull = state["hull"].to(grid.centre.device)
+        grid.use_density = bool(state.get("use_density", True))
         return grid
 
 
