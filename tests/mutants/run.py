@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from course.impl import EXERCISE_PACKAGES
+from course.provided.grade_batch import SINGLE_THREADED
 from course.provided.submission import copy_tree, run_grader
 
 from . import MUTANTS, Mutant
@@ -93,15 +94,22 @@ class Outcome:
 
 
 def grade_mutant(
-    mutant: Mutant, root: Path = ROOT, scope: str = "module", timeout_s: float = 30.0
+    mutant: Mutant,
+    root: Path = ROOT,
+    scope: str = "module",
+    timeout_s: float = 30.0,
+    single_threaded: bool = False,
 ) -> Outcome:
     """Grade a tree with ``mutant`` as the student's file: the tests of its module
-    (``scope="module"``) or the whole autograder (``scope="all"``)."""
+    (``scope="module"``) or the whole autograder (``scope="all"``); ``single_threaded``
+    when other gradings run beside it (torch's threads would fight over the cores)."""
     outcome = Outcome(mutant)
     with tempfile.TemporaryDirectory(prefix=f"mutant-{mutant.id}-") as folder:
         tree = student_tree(root, Path(folder) / "project")
         (tree / "course" / mutant.file).write_text(mutated_source(mutant, root))
         env = {k: v for k, v in os.environ.items() if k != "COURSE_IMPL"}
+        if single_threaded:
+            env.update(SINGLE_THREADED)
         tests = ("course/",)
         if scope == "module":
             tests = tuple(
@@ -127,7 +135,9 @@ def grade_all(
     mutants: list[Mutant] = MUTANTS, root: Path = ROOT, jobs: int = 2, scope: str = "module"
 ) -> list[Outcome]:
     with ThreadPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(lambda m: grade_mutant(m, root, scope), mutants))
+        return list(
+            pool.map(lambda m: grade_mutant(m, root, scope, single_threaded=jobs > 1), mutants)
+        )
 
 
 def score_table(outcomes: list[Outcome]) -> str:
