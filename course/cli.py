@@ -47,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
         "figures",
         help="render every figure and figures/REPORT.md on the bundled data",
         description=(
-            "Render the figures of every module (1 to 8) on the bundled synthetic building "
+            "Render the figures of every module (1 to 11) on the bundled synthetic data "
             "with the student's code in course/"
             + (" (or, with --solutions, the reference in solutions/)" if REFERENCE else "")
             + ", and write them as OUT/NN_*.png with OUT/REPORT.md (the tables, "
@@ -90,7 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Regenerate the bundled synthetic datasets from their generators in "
             "data_synthetic/: OUT/building/ with its images 1.png ... 5.png, calibration.txt, "
-            "matching1.txt ... matching4.txt and ground_truth.json. The data are the same "
+            "matching1.txt ... matching4.txt and ground_truth.json, and OUT/nerf_scene/ (the "
+            "Blender-format NeRF scene: transforms_{train,val,test}.json, RGBA images, the "
+            "test views' true depth). The data are the same "
             "whichever implementation is chosen (no exercise code runs)"
             + (": there is no --solutions" if REFERENCE else "")
             + ". The generators' seeds are fixed."
