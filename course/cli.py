@@ -54,7 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
             "with links to the figures) and OUT/index.html (the same, figures shown). With "
             "the student's code, a module that is not implemented yet (or that fails) gets a "
             "one-line section in the report saying why, and the other modules still render; "
-            "the command then ends with a note that counts them."
+            "the command then ends with a note that counts them. Modules 10 and 11 train a "
+            "NeRF on the bundled scene once (minutes, the cpu preset) into OUT/nerf/ and "
+            "reuse it while the code, data and budget are unchanged."
         ),
     )
     figures.add_argument(
