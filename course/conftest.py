@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 
 import pytest
 
@@ -35,4 +36,9 @@ def pytest_configure(config: pytest.Config) -> None:
             f"{impl.ENV_VAR}=solutions: there is no reference here; unset it to grade your "
             "code in course/"
         )
+    # The NeRF tests' tensors are tiny: one thread is faster than several fighting over
+    # busy cores (and graders often run side by side). OMP_NUM_THREADS set by the user wins.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     config.pluginmanager.register(grader.AutograderPlugin(config), "course-autograder")

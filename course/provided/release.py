@@ -103,7 +103,7 @@ results.json
 """
 
 README = """\
-# Structure from Motion, by hand
+# Structure from Motion and NeRF, by hand
 
 ```sh
 make setup                  # once: creates .venv with everything (needs Python 3.10+)
@@ -116,7 +116,8 @@ pytest course/              # or: make grade; your score, per module
 no multi-GB download), then this package with everything the notebooks and the
 autograder need.
 
-You implement Structure from Motion in NumPy, one module at a time:
+You implement Structure from Motion in NumPy (modules 1 to 8), then Neural Radiance
+Fields in PyTorch (modules 9 to 11), one module at a time:
 
 {modules}
 
@@ -133,6 +134,8 @@ Conventions (each docstring repeats them):
 
 - Arrays are NumPy `float64`; pixels are `(N, 2)` arrays `[u, v]`, `u` the column, pixel
   centres at integer coordinates (OpenCV).
+- NeRF tensors are torch `float32`; cameras are the Blender/OpenGL ones (camera-to-world
+  4x4, looking down -z, +y up) and a pixel's ray passes through its centre (i + 0.5, j + 0.5).
 - A pose is `(C, R)`: camera centre `C` in the world and rotation `R` from world to camera,
   `x ~ K R (X - C)`. Functions take and return `C` before `R`.
 - `F` satisfies `x2^T F x1 = 0` and has unit Frobenius norm.
@@ -179,11 +182,21 @@ of the same kind, so code that works in general scores the same there.
 
 | path | holds |
 | --- | --- |
-| `course/sfm/` | the exercise files you write |
+| `course/sfm/`, `course/nerf/` | the exercise files you write |
 | `course/provided/` | provided code you may use |
 | `course/tests/` | the autograder's tests, one file per module |
 | `notebooks/` | one notebook per module |
-| `data_synthetic/` | the synthetic scenes and the bundled building |
+| `data_synthetic/` | the synthetic scenes, the bundled building and the NeRF scene |
+
+## Training your NeRF
+
+`course nerf train --data data_synthetic/nerf_scene --out runs/nerf` trains your NeRF
+(modules 9 to 11) on the bundled scene: minutes on a laptop with the default `cpu`
+preset (`--max-minutes M` sets the budget, `--preset tiny` takes seconds). It writes
+`runs/nerf/checkpoint.pt`, the test views beside the truth in `runs/nerf/test/`, an orbit
+`runs/nerf/orbit.gif` and `runs/nerf/metrics.json` (test PSNR and SSIM); `--resume`
+continues a run. `course nerf render --checkpoint runs/nerf/checkpoint.pt --out DIR
+--orbit` renders a trained model again.
 """
 
 

@@ -211,8 +211,8 @@ def expected_encoding(x: np.ndarray, L: int, include_input=True, freqs=None, lay
     cosines), "per-coordinate" (sin and cos of each coordinate side by side).
     """
     freqs = np.pi * 2.0 ** np.arange(L) if freqs is None else np.asarray(freqs)
-    angles = x[..., None, :] * freqs[:, None]  # (..., L, D)
-    s, c = np.sin(angles), np.cos(angles)
+    phases = np.einsum("...d,l->...ld", x, freqs)  # (..., L, D)
+    s, c = np.sin(phases), np.cos(phases)
     if layout == "spec":
         terms = np.stack([s, c], axis=-2)  # (..., L, 2, D)
     elif layout == "sines-first":
