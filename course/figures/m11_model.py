@@ -33,21 +33,14 @@ def curve_figure(metrics: dict):
     ax.plot(seconds, value, "o-", markersize=3, label="2048 fixed test rays")
     if "test_psnr" in metrics:
         ax.axhline(metrics["test_psnr"], color="tab:orange", linestyle="--",
-                   label=f"final, whole test views: {metrics['test_psnr']:.2f} dB")  # fmt: skip
+                   label=f"final, {len(metrics.get('test_psnr_per_view', []))} whole test views: "
+                         f"{metrics['test_psnr']:.2f} dB")  # fmt: skip
     ax.set_xlabel("training time (s)")
     ax.set_ylabel("test PSNR (dB)")
     ax.set_title(f"NeRF, {metrics['preset']} preset: {int(steps[-1])} steps in "
                  f"{seconds[-1]:.0f} s")  # fmt: skip
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right")
-    top = ax.secondary_xaxis(
-        "top",
-        functions=(
-            lambda s: np.interp(s, seconds, steps),
-            lambda k: np.interp(k, steps, seconds),
-        ),
-    )
-    top.set_xlabel("training step")
     return figure
 
 
