@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
 import pytest
 
 from .helpers import ROOT
+
+# `course figures` trains a NeRF for minutes (modules 10 and 11); the project's tests that
+# run it end to end check what it writes, so they train the tiny preset for seconds. Tests
+# of the budget itself set these variables themselves.
+os.environ.setdefault("COURSE_NERF_PRESET", "tiny")
+os.environ.setdefault("COURSE_NERF_MINUTES", "0.05")
 
 
 @pytest.fixture

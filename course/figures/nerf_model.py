@@ -76,6 +76,10 @@ def cache_key(data_dir: Path = NERF_SCENE_DIR) -> dict:
     return {
         "implementation": tree,
         "code": _hash_files((impl.ROOT / tree / "nerf").glob("*.py")),
+        "trainer": _hash_files(
+            impl.ROOT / "course" / "provided" / name
+            for name in ("nerf_train.py", "nerf_config.py", "occupancy.py", "blender.py")
+        ),
         "preset": preset,
         "max_minutes": minutes,
         "evaluation": [*EVALUATION.get(preset, DEFAULT_EVALUATION), ORBIT_DOWNSCALE],

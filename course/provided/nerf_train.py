@@ -550,7 +550,7 @@ def train(options: TrainOptions) -> dict:
             recent.append(stats["psnr"])
             recent = recent[-50:]
             bar.set_postfix(loss=f"{stats['loss']:.4f}", psnr=f"{np.mean(recent):.2f}")
-            bar.update((time.perf_counter() - started) if budget_s is not None else 1)
+            bar.update((int(elapsed) - bar.n) if budget_s is not None else 1)
             best_psnr = max(best_psnr, float(np.mean(recent)))
             if step >= 500 and progress_fraction() > 0.25 and best_psnr < baseline + 1.0:
                 raise TrainingError(
