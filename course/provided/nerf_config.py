@@ -61,6 +61,6 @@ PRESETS = {
     "paper": Preset(
         name="paper", depth=8, width=256, skips=(4,), pos_freqs=10, dir_freqs=4,
         n_coarse=64, n_fine=128, separate_fine=True, batch_rays=4096,
-        lr=5e-4, lr_final=5e-5, iterations=200000, occupancy_grid=False,
+        lr=5e-4, lr_final=5e-5, iterations=200000, occupancy_grid=True, grid_resolution=128,
     ),
 }  # fmt: skip
