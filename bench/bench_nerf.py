@@ -22,8 +22,10 @@ renders the 20 test views. Rows:
   grid), ``crop warm-up`` (the first 5% of the budget on the central half of the images).
 
 Columns: steps, steps/s, the PSNR on 2048 fixed test rays after 1, 2, 5 (10, 15) minutes
-of training (the curve), the test PSNR and SSIM of the 20 full test views at the end,
-peak resident memory (MB), and the test PSNR's difference to ``port`` in dB. Training time
+of training (the curve, the same rays for every row), the test PSNR and SSIM of the 20
+full test views at the end (5 evenly spaced ones for ``port``, whose render takes many
+minutes), peak resident memory (MB), and the difference to ``port`` of the curve's last
+PSNR in dB. Training time
 excludes the curve's evaluations and the final renders.
 
 ``--profile`` splits the time of one training step of ``ours cpu`` (after a short
@@ -76,6 +78,11 @@ ROWS = {
 }  # fmt: skip
 
 
+# Rows whose final render would take many minutes (no grid, a large MLP) are scored on
+# this many evenly spaced test views; the curve's 2048 test rays are the same for all rows.
+EVAL_VIEWS = {"port": 5}
+
+
 def relu_nerf():
     """The reference NeRF with the port's ReLU density (dead where its input is negative)."""
     import torch
@@ -112,6 +119,7 @@ def run_one(name: str, minutes: float, out: Path, seed: int) -> dict:
     options = TrainOptions(
         data=NERF_SCENE_DIR, out=out, preset="cpu", max_minutes=minutes, seed=seed,
         progress=False, orbit=False, overrides=dict(overrides), network=network,
+        eval_views=EVAL_VIEWS.get(name),
     )  # fmt: skip
     metrics = train(options)
     metrics["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -249,7 +257,7 @@ def main() -> None:
         line = next(x for x in text.splitlines() if x.startswith("METRICS "))
         results.append((name, minutes, json.loads(line[len("METRICS ") :])))
 
-    port = next((m["test_psnr"] for n, _, m in results if n == "port"), None)
+    port = next((m["curve"][-1]["psnr"] for n, _, m in results if n == "port"), None)
     marks = [60, 120, 300] + ([600, 900] if args.long >= 15 else [])
     header = (
         ["row", "min", "steps", "steps/s"]
@@ -264,7 +272,7 @@ def main() -> None:
             name, f"{minutes:g}", str(m["iterations"]), f"{m['iterations_per_second']:.2f}",
             *("" if v is None else f"{v:.2f}" for v in curve),
             f"{m['test_psnr']:.2f}", f"{m['test_ssim']:.3f}", f"{m['peak_mb']:.0f}",
-            "" if port is None else f"{m['test_psnr'] - port:+.2f} dB",
+            "" if port is None else f"{m['curve'][-1]['psnr'] - port:+.2f} dB",
         ]  # fmt: skip
         print("| " + " | ".join(cells) + " |")
     for name, minutes, m in results:

@@ -16,7 +16,6 @@ train the ``tiny`` preset for a few seconds).
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import os
@@ -28,7 +27,7 @@ from data_synthetic import NERF_SCENE_DIR
 
 from .. import impl
 
-NERF_MINUTES = 6.0  # training time of the demo's NeRF (evaluation and rendering come on top)
+NERF_MINUTES = 5.0  # training time of the demo's NeRF (evaluation and rendering come on top)
 NERF_PRESET = "cpu"
 # Rendering a 100 x 100 view with the cpu preset takes seconds on a laptop's CPU, so the
 # figures score an evenly spaced subset of the test views and render a short orbit:
@@ -150,23 +149,6 @@ def trained_nerf(context, data_dir: Path = NERF_SCENE_DIR) -> TrainedNeRF:
     return result
 
 
-def _subset(views, count: int):
-    """``count`` evenly spaced views of ``views`` (all of them when there are fewer)."""
-    import numpy as np
-
-    if views.count <= count:
-        return views
-    index = np.linspace(0, views.count - 1, count).round().astype(int).tolist()
-    return dataclasses.replace(
-        views,
-        rays_o=views.rays_o[index],
-        rays_d=views.rays_d[index],
-        rgb=views.rgb[index],
-        c2w=views.c2w[index],
-        names=[views.names[k] for k in index],
-    )
-
-
 def _evaluate(folder: Path, data_dir: Path) -> dict:
     """Score the checkpoint on a few test views and render the orbit GIF (:data:`EVALUATION`).
 
@@ -188,7 +170,7 @@ def _evaluate(folder: Path, data_dir: Path) -> dict:
     preset, coarse, fine, grid = models_from_checkpoint(state, "cpu")
     views = load_views(data_dir, "test", "cpu")
     n_views, n_frames = EVALUATION.get(preset.name, DEFAULT_EVALUATION)
-    chosen = _subset(views, n_views)
+    chosen = views.evenly(n_views)
     metrics = write_renders(folder, chosen, coarse, fine, grid, preset, orbit=False)
     metrics["orbit"] = _render_orbit(
         folder / "orbit.gif", views, coarse, fine, grid, preset, n_frames

@@ -55,7 +55,7 @@ PRESETS = {
     ),
     "cpu": Preset(
         name="cpu", depth=4, width=64, skips=(2,), pos_freqs=10, dir_freqs=4,
-        n_coarse=64, n_fine=64, separate_fine=False, batch_rays=1024,
+        n_coarse=64, n_fine=32, separate_fine=False, batch_rays=1024,
         lr=5e-3, lr_final=2.5e-4, iterations=20000, occupancy_grid=True,
     ),
     "paper": Preset(

@@ -22,6 +22,7 @@ What the trainer adds around them:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -78,6 +79,21 @@ class Views:
     @property
     def count(self) -> int:
         return int(self.rgb.shape[0])
+
+    def evenly(self, count: int | None) -> Views:
+        """``count`` evenly spaced views of these (all of them for None or fewer views)."""
+        if count is None or self.count <= count:
+            return self
+        index = np.linspace(0, self.count - 1, count).round().astype(int).tolist()
+        return dataclasses.replace(
+            self,
+            rays_o=self.rays_o[index],
+            rays_d=self.rays_d[index],
+            rgb=self.rgb[index],
+            alphas=self.alphas[index],
+            c2w=self.c2w[index],
+            names=[self.names[k] for k in index],
+        )
 
 
 def views_rays(rays_module, K, c2w, height, width, device):
@@ -360,6 +376,7 @@ class TrainOptions:
     downscale: int = 1
     progress: bool = True
     evaluate: bool = True  # render the test views, the orbit, metrics.json at the end
+    eval_views: int | None = None  # score this many evenly spaced test views (None: all)
     orbit: bool = True
     curve_every_s: float = 15.0  # PSNR-against-time points, on a fixed set of test rays
     checkpoint_every_s: float = 60.0
@@ -595,7 +612,7 @@ def train(options: TrainOptions) -> dict:
         metrics.update(
             write_renders(
                 out,
-                test_views,
+                test_views.evenly(options.eval_views),
                 coarse,
                 fine,
                 grid,
