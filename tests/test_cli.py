@@ -8,6 +8,9 @@ import sys
 
 import pytest
 
+from course import impl
+from course.figures import MODULES
+
 from .helpers import ROOT
 
 
@@ -44,7 +47,8 @@ def test_figures_with_the_stubs_marks_every_module_and_exits_0(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert "Traceback" not in done.stderr
     last = done.stdout.strip().splitlines()[-1]
-    assert last == f"8 of 8 modules not implemented yet: see {tmp_path / 'REPORT.md'}"
+    n = len(MODULES)  # every module with figures: all of them are stubs
+    assert last == f"{n} of {n} modules not implemented yet: see {tmp_path / 'REPORT.md'}"
     report = (tmp_path / "REPORT.md").read_text()
     assert (
         "**Not implemented yet**: estimate_fundamental_matrix in course/sfm/fundamental.py is "
@@ -152,7 +156,8 @@ def test_grade_batch_grades_each_submission_in_isolation(tmp_path):
     header = next(csv.reader(out.open()))
     modules = header[1:-4]
     assert header[0] == "name" and header[-4:] == ["total", "possible", "status", "seconds"]
-    assert modules[0] == "Module 1: fundamental matrix" and len(modules) == 8
+    n_modules = len(set(impl.SYLLABUS.values()))  # one column per module of the syllabus
+    assert modules[0] == "Module 1: fundamental matrix" and len(modules) == n_modules
     alice, bob, carol, dave = rows.values()
     possible = float(alice["possible"])
     assert alice["status"] == "graded" and float(alice["total"]) == possible > 100
