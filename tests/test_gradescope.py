@@ -22,7 +22,12 @@ import pytest
 
 from .helpers import ROOT
 
-EXERCISES = sorted(p for p in (ROOT / "solutions/sfm").glob("*.py") if p.name != "__init__.py")
+# Every exercise file of the reference (their names are distinct across the packages, so a
+# submission of bare files is unambiguous).
+EXERCISES = sorted(
+    p for package in ("sfm", "nerf") for p in (ROOT / "solutions" / package).glob("*.py")
+    if p.name != "__init__.py"
+)  # fmt: skip
 TIMES: list[float] = []
 
 
