@@ -99,6 +99,11 @@ def release_texts(release: Path) -> dict[str, str]:
 SHARED_WITH_THE_TESTS = {
     "k = int(np.argmax(distance))",
     "for (i, j), pm in pairs.items()",
+    # Test 10 checks volume_render against the quadrature that the module's docstring
+    # writes out (delta, alpha = 1 - exp(-sigma delta), T, w, rgb + (1 - acc)), in float64;
+    # these two lines of it read as the reference's do.
+    "optical_depth = sigma * delta",
+    "color = color + (1.0 - acc)[:, None]",
 }
 
 
@@ -113,6 +118,7 @@ def test_the_release_holds_no_solution_text(release):
         _normalise(line)
         for pattern in (
             "course/sfm/*.py",
+            "course/nerf/*.py",
             "course/provided/*.py",
             "course/*.py",
             "data_synthetic/*.py",

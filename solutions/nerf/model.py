@@ -227,7 +227,7 @@ def train_step(
     target_rgb = check_tensor(target_rgb, "target_rgb", (rays_o.shape[0], 3)).to(rays_o.device)
     optimizer.zero_grad(set_to_none=True)
     result = render_rays(
-        coarse, fine, rays_o, rays_d, near, far, n_coarse, n_fine,
+        coarse, fine, rays_o, rays_d, near, far, n_coarse=n_coarse, n_fine=n_fine,
         perturb=True, white_background=white_background, generator=generator,
     )  # fmt: skip
     loss_coarse = F.mse_loss(result["coarse"]["rgb"], target_rgb)
