@@ -1,6 +1,7 @@
 """Benchmark: the course's NeRF trainer beside the original configuration, at equal time.
 
-    python bench/bench_nerf.py [--minutes 5] [--long 15] [--only ROW ...] [--out DIR]
+    python bench/bench_nerf.py [--minutes 5] [--long 15] [--ablation-minutes 2]
+                               [--only ROW ...] [--out DIR]
     python bench/bench_nerf.py --profile [--steps 30]
 
 Data: the bundled 100 x 100 Blender-format scene (``data_synthetic/nerf_scene``: 100
@@ -16,7 +17,8 @@ renders the 20 test views. Rows:
   for its first 500 steps, no occupancy grid;
 - ``small``: the same port with a small network: 4 x 64, 32 + 32 samples, 1024 rays, lr
   2e-3 (ReLU density, one network per pass);
-- ablations of ``ours cpu``, each changing one thing, for ``--minutes``:
+- ablations of ``ours cpu``, each changing one thing, for ``--ablation-minutes``, beside
+  ``ours cpu`` trained for as long:
   ``no encoding`` (positions and directions fed raw: 0 frequencies), ``no hierarchical``
   (no fine pass: the coarse pass takes all the samples, 128), ``no grid`` (no occupancy
   grid), ``crop warm-up`` (the first 5% of the budget on the central half of the images).
@@ -77,6 +79,8 @@ ROWS = {
     "crop warm-up": ({"precrop_budget": 0.05}, None),
 }  # fmt: skip
 
+
+MAIN_ROWS = ("ours cpu", "port", "small")  # trained for --minutes; the others are ablations
 
 # Rows whose final render would take many minutes (no grid, a large MLP) are scored on
 # this many evenly spaced test views; the curve's 2048 test rays are the same for all rows.
@@ -227,6 +231,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=5.0, help="budget of every row")
     parser.add_argument("--long", type=float, default=15.0, help="the long run of ours (0: none)")
+    parser.add_argument(
+        "--ablation-minutes", type=float, default=2.0, help="budget of the ablation rows"
+    )
     parser.add_argument("--only", nargs="*", choices=list(ROWS), help="rows to run")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="keep the runs here")
@@ -243,9 +250,14 @@ def main() -> None:
         print("METRICS " + json.dumps(metrics))
         return
 
-    runs = [(name, args.minutes) for name in (args.only or ROWS)]
-    if args.long and (not args.only or "ours cpu" in args.only):
+    chosen = args.only or list(ROWS)
+    runs = [(name, args.minutes) for name in chosen if name in MAIN_ROWS]
+    if args.long and "ours cpu" in chosen:
         runs.insert(1, ("ours cpu", args.long))
+    ablations = [(name, args.ablation_minutes) for name in chosen if name not in MAIN_ROWS]
+    if ablations and args.ablation_minutes != args.minutes:
+        ablations.insert(0, ("ours cpu", args.ablation_minutes))
+    runs += ablations
     base = args.out or Path(tempfile.mkdtemp(prefix="bench_nerf_"))
     results = []
     for name, minutes in runs:
