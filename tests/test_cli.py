@@ -130,7 +130,10 @@ def _submissions(folder):
     carol/: every reference file but fundamental.py with a syntax error; dave.zip: no zip."""
     import zipfile
 
-    exercises = [p for p in (ROOT / "solutions/sfm").glob("*.py") if p.name != "__init__.py"]
+    exercises = [
+        p for package in impl.EXERCISE_PACKAGES for p in (ROOT / "solutions" / package).glob("*.py")
+        if p.name != "__init__.py"
+    ]  # fmt: skip
     (folder / "alice").mkdir(parents=True)
     (folder / "carol" / "upload").mkdir(parents=True)
     for path in exercises:
