@@ -34,3 +34,19 @@ def describe(values: np.ndarray) -> str:
     """'min 0.01, median 0.12, max 0.5' of an array of values."""
     values = np.asarray(values, dtype=float)
     return f"min {np.min(values):.3g}, median {np.median(values):.3g}, max {np.max(values):.3g}"
+
+
+def to_numpy(value, name: str, shape: tuple) -> np.ndarray:
+    """A tensor (or array) returned by the student as float64 NumPy, with its shape checked."""
+    import torch  # here: the SfM modules' tests do not load torch
+
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().to(torch.float64).numpy()
+    return as_array(value, name, shape).astype(np.float64)
+
+
+def tensor(array):
+    """``array`` as a float32 torch tensor (the NeRF modules' inputs)."""
+    import torch
+
+    return torch.tensor(np.asarray(array), dtype=torch.float32)

@@ -14,18 +14,11 @@ from scipy.spatial.transform import Rotation
 from course.grader import GradingFailure, exercise, expect_value_error
 from data_synthetic.scenes import case_rng
 
-from .common import as_array, describe
+from .common import describe, tensor, to_numpy
 
 rays = exercise("nerf.rays")
 encoding = exercise("nerf.encoding")
 points = pytest.mark.points
-
-
-def to_numpy(value, name: str, shape: tuple) -> np.ndarray:
-    """A tensor (or array) returned by the student as float64 NumPy, with its shape checked."""
-    if isinstance(value, torch.Tensor):
-        value = value.detach().cpu().to(torch.float64).numpy()
-    return as_array(value, name, shape).astype(np.float64)
 
 
 # --- get_rays -------------------------------------------------------------------------
@@ -48,10 +41,6 @@ def camera_case(seed: int, skew: bool = False):
     c2w[:3, :3] = Rotation.random(random_state=rng).as_matrix()
     c2w[:3, 3] = rng.uniform(-3.0, 3.0, 3)
     return H, W, K, c2w
-
-
-def tensor(array: np.ndarray) -> torch.Tensor:
-    return torch.tensor(array, dtype=torch.float32)
 
 
 def call_get_rays(H, W, K, c2w):

@@ -16,7 +16,7 @@ from scipy.stats import kstest
 from course.grader import GradingFailure, exercise, expect_value_error
 from data_synthetic.scenes import case_rng
 
-from .common import as_array, describe
+from .common import describe, tensor, to_numpy
 
 rendering = exercise("nerf.rendering")
 points = pytest.mark.points
@@ -27,16 +27,6 @@ KS_LEVEL = 1e-4
 # A correlation of n independent pairs is about N(0, 1/n); 4.5 / sqrt(n) is passed by a
 # correct sampler with probability 1 - 7e-6.
 CORRELATION_SIGMAS = 4.5
-
-
-def to_numpy(value, name: str, shape: tuple) -> np.ndarray:
-    if isinstance(value, torch.Tensor):
-        value = value.detach().cpu().to(torch.float64).numpy()
-    return as_array(value, name, shape).astype(np.float64)
-
-
-def tensor(array) -> torch.Tensor:
-    return torch.tensor(np.asarray(array), dtype=torch.float32)
 
 
 def generator(seed: int) -> torch.Generator:

@@ -20,21 +20,11 @@ from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.nerf_config import PRESETS
 from data_synthetic.scenes import case_rng
 
-from .common import as_array
+from .common import tensor, to_numpy
 
 model = exercise("nerf.model")
 points = pytest.mark.points
 TINY = PRESETS["tiny"]
-
-
-def to_numpy(value, name: str, shape: tuple) -> np.ndarray:
-    if isinstance(value, torch.Tensor):
-        value = value.detach().cpu().to(torch.float64).numpy()
-    return as_array(value, name, shape).astype(np.float64)
-
-
-def tensor(array) -> torch.Tensor:
-    return torch.tensor(np.asarray(array), dtype=torch.float32)
 
 
 def torch_seed(seed: int) -> int:
