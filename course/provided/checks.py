@@ -21,6 +21,14 @@ def _shape_text(shape: Sequence[int | None]) -> str:
     )
 
 
+def _check_shape(actual, name: str, shape: Sequence[int | None]) -> None:
+    """Raise ``ValueError`` unless ``actual`` matches ``shape`` (None: any size)."""
+    if len(actual) != len(shape) or any(
+        s is not None and s != a for s, a in zip(shape, actual, strict=True)
+    ):
+        raise ValueError(f"{name} must have shape {_shape_text(shape)}, got {tuple(actual)}")
+
+
 def check_array(
     value,
     name: str,
@@ -42,10 +50,7 @@ def check_array(
         raise ValueError(
             f"{name} must be a numeric array of shape {_shape_text(shape)}: {error}"
         ) from None
-    if array.ndim != len(shape) or any(
-        s is not None and s != a for s, a in zip(shape, array.shape, strict=True)
-    ):
-        raise ValueError(f"{name} must have shape {_shape_text(shape)}, got {tuple(array.shape)}")
+    _check_shape(array.shape, name, shape)
     if array.ndim and array.shape[0] < min_rows:
         raise ValueError(f"{name} needs at least {min_rows} rows, got {array.shape[0]}")
     if finite and not np.all(np.isfinite(array)):
@@ -91,10 +96,7 @@ def check_tensor(value, name: str, shape: Sequence[int | None], *, finite: bool 
             raise ValueError(
                 f"{name} must be a numeric tensor of shape {_shape_text(shape)}: {error}"
             ) from None
-    if tensor.ndim != len(shape) or any(
-        s is not None and s != a for s, a in zip(shape, tensor.shape, strict=True)
-    ):
-        raise ValueError(f"{name} must have shape {_shape_text(shape)}, got {tuple(tensor.shape)}")
+    _check_shape(tensor.shape, name, shape)
     if finite and not bool(torch.isfinite(tensor).all()):
         raise ValueError(f"{name} contains NaN or infinite values")
     return tensor

@@ -238,9 +238,10 @@ def models_from_checkpoint(state: dict, device):
 
 @torch.no_grad()
 def render_image(model_module, coarse, fine, rays_o, rays_d, near, far, preset, chunk=4096) -> dict:
-    """Render rays (H, W, 3) by the student's ``render_rays`` (deterministic, white
-    background), in chunks; returns rgb (H, W, 3), depth and acc (H, W), on the CPU."""
-    height, width = rays_o.shape[:2]
+    """Render rays (..., 3), e.g. an image's (H, W, 3), by the student's ``render_rays``
+    (deterministic, white background), in chunks; returns rgb (..., 3), depth and acc (...),
+    on the CPU."""
+    shape = rays_o.shape[:-1]
     flat_o, flat_d = rays_o.reshape(-1, 3), rays_d.reshape(-1, 3)
     parts = {"rgb": [], "depth": [], "acc": []}
     for start in range(0, flat_o.shape[0], chunk):
@@ -252,9 +253,9 @@ def render_image(model_module, coarse, fine, rays_o, rays_d, near, far, preset, 
         for key in parts:
             parts[key].append(final[key].detach().float().cpu())
     return {
-        "rgb": torch.cat(parts["rgb"]).reshape(height, width, 3).clamp(0, 1),
-        "depth": torch.cat(parts["depth"]).reshape(height, width),
-        "acc": torch.cat(parts["acc"]).reshape(height, width),
+        "rgb": torch.cat(parts["rgb"]).reshape(*shape, 3).clamp(0, 1),
+        "depth": torch.cat(parts["depth"]).reshape(shape),
+        "acc": torch.cat(parts["acc"]).reshape(shape),
     }
 
 
@@ -416,18 +417,11 @@ def _probe_psnr(model_module, fields, probe, views, preset) -> float:
     for module in fields:
         if module is not None:
             module.eval()
-    rendered = []
-    for start in range(0, rays_o.shape[0], 4096):
-        out = model_module.render_rays(
-            *fields, rays_o[start : start + 4096], rays_d[start : start + 4096],
-            views.near, views.far, preset.n_coarse, preset.n_fine, perturb=False,
-            white_background=True,
-        )  # fmt: skip
-        rendered.append(out.get("fine", out["coarse"])["rgb"])
+    rendered = render_image(model_module, *fields, rays_o, rays_d, views.near, views.far, preset)
     for module in fields:
         if module is not None:
             module.train()
-    return psnr(torch.mean((torch.cat(rendered).clamp(0, 1) - target) ** 2))
+    return psnr(torch.mean((rendered["rgb"] - target.cpu()) ** 2))
 
 
 def train(options: TrainOptions) -> dict:
