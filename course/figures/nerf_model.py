@@ -162,8 +162,10 @@ def _evaluate(folder: Path, data_dir: Path) -> dict:
         load_checkpoint,
         load_views,
         models_from_checkpoint,
+        write_orbit,
         write_renders,
     )
+    from course.provided.occupancy import SkipEmpty
 
     start = time.perf_counter()
     state = load_checkpoint(folder / "checkpoint.pt", "cpu")
@@ -172,45 +174,15 @@ def _evaluate(folder: Path, data_dir: Path) -> dict:
     n_views, n_frames = EVALUATION.get(preset.name, DEFAULT_EVALUATION)
     chosen = views.evenly(n_views)
     metrics = write_renders(folder, chosen, coarse, fine, grid, preset, orbit=False)
-    metrics["orbit"] = _render_orbit(
-        folder / "orbit.gif", views, coarse, fine, grid, preset, n_frames
+    fields = [m if grid is None or m is None else SkipEmpty(m, grid, record=False)
+              for m in (coarse, fine)]  # fmt: skip
+    metrics["orbit"] = write_orbit(
+        folder / "orbit.gif", views, fields, preset, n_frames, downscale=ORBIT_DOWNSCALE
     )
     metrics["test_views"] = chosen.names
     metrics["test_views_total"] = views.count
     metrics["evaluation_seconds"] = time.perf_counter() - start
     return metrics
-
-
-def _render_orbit(path: Path, views, coarse, fine, grid, preset, n_frames: int) -> str:
-    """The trainer's orbit (``orbit_poses``) rendered at 1 / ORBIT_DOWNSCALE of the views'
-    resolution (K scaled with it), each pixel repeated back to full size, as a GIF."""
-    import imageio.v3 as iio
-    import numpy as np
-    import torch
-    from tqdm.auto import tqdm
-
-    from course.provided.nerf_train import orbit_poses, render_image
-    from course.provided.occupancy import SkipEmpty
-
-    model = impl.load("nerf.model")
-    rays = impl.load("nerf.rays")
-    s = ORBIT_DOWNSCALE
-    K = views.K.clone()
-    K[:2] /= s
-    height, width = views.height // s, views.width // s
-    fields = [m if grid is None or m is None else SkipEmpty(m, grid, record=False)
-              for m in (coarse, fine)]  # fmt: skip
-    for module in fields:
-        if module is not None:
-            module.eval()
-    frames = []
-    for pose in tqdm(orbit_poses(views.c2w, n_frames), desc="orbit", leave=False):
-        o, d = rays.get_rays(height, width, K, pose)
-        image = render_image(model, *fields, o, d, views.near, views.far, preset)["rgb"]
-        full = image.repeat_interleave(s, dim=0).repeat_interleave(s, dim=1)
-        frames.append((torch.clamp(full, 0, 1).numpy() * 255 + 0.5).astype(np.uint8))
-    iio.imwrite(path, np.stack(frames), duration=80, loop=0)
-    return path.name
 
 
 def _load_or_train(folder: Path, data_dir: Path) -> TrainedNeRF:

@@ -312,6 +312,34 @@ def orbit_poses(c2w: torch.Tensor, n_frames: int = 40) -> torch.Tensor:
     return torch.stack(poses)
 
 
+def write_orbit(path: Path, views: Views, fields, preset, n_frames=40, downscale=1,
+                progress=True) -> str:  # fmt: skip
+    """Render ``orbit_poses`` of the cameras of ``views`` with the fields (coarse, fine) as
+    a GIF at ``path``: at 1 / ``downscale`` of the views' resolution (K scaled with it),
+    each pixel repeated back to full size. Returns the file's name."""
+    import imageio.v3 as iio
+    from tqdm import tqdm
+
+    model_module = impl.load("nerf.model")
+    rays_module = impl.load("nerf.rays")
+    device = views.rays_o.device
+    K = views.K.clone().to(device)
+    K[:2] /= downscale
+    height, width = views.height // downscale, views.width // downscale
+    for module in fields:
+        if module is not None:
+            module.eval()
+    frames = []
+    poses = orbit_poses(views.c2w, n_frames)
+    for pose in tqdm(poses, desc="orbit", disable=not progress, leave=False):
+        o, d = rays_module.get_rays(height, width, K, pose.to(device))
+        image = render_image(model_module, *fields, o, d, views.near, views.far, preset)["rgb"]
+        full = image.repeat_interleave(downscale, dim=0).repeat_interleave(downscale, dim=1)
+        frames.append(_to_uint8(full))
+    iio.imwrite(path, np.stack(frames), duration=80, loop=0)
+    return path.name
+
+
 def write_renders(
     out: Path, views: Views, coarse, fine, grid, preset, orbit=True, orbit_frames=40, progress=True
 ) -> dict:
@@ -321,7 +349,6 @@ def write_renders(
     from tqdm import tqdm
 
     model_module = impl.load("nerf.model")
-    rays_module = impl.load("nerf.rays")
     fields = _fields(coarse, fine, grid)
     for module in fields:
         if module is not None:
@@ -347,16 +374,7 @@ def write_renders(
         "test_ssim_per_view": [float(v) for v in ssims],
     }
     if orbit:
-        frames = []
-        device = views.rays_o.device
-        for pose in tqdm(orbit_poses(views.c2w, orbit_frames), desc="orbit", disable=not progress,
-                         leave=False):  # fmt: skip
-            o, d = rays_module.get_rays(
-                views.height, views.width, views.K.to(device), pose.to(device)
-            )
-            image = render_image(model_module, *fields, o, d, views.near, views.far, preset)
-            frames.append(_to_uint8(image["rgb"]))
-        iio.imwrite(out / "orbit.gif", np.stack(frames), duration=80, loop=0)
+        write_orbit(out / "orbit.gif", views, fields, preset, orbit_frames, progress=progress)
         metrics["orbit"] = "orbit.gif"
     return metrics
 
