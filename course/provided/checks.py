@@ -77,21 +77,28 @@ def check_rng(rng) -> np.random.Generator:
     )
 
 
-def check_tensor(value, name: str, shape: Sequence[int | None], *, finite: bool = True):
-    """Return ``value`` as a float32 torch tensor of the given shape, or raise ``ValueError``.
+def check_tensor(value, name: str, shape: Sequence[int | None], *, finite: bool = True, dtype=None):
+    """Return ``value`` as a float torch tensor of the given shape, or raise ``ValueError``.
 
     The NeRF counterpart of :func:`check_array`: ``shape`` may use ``None`` for a free
-    dimension. A float32 tensor comes back as it is (same device, still in the autograd
-    graph); any other tensor, NumPy array or nested list is converted to float32 (on the
-    tensor's device). The input is never modified.
+    dimension. ``dtype`` is the floating type wanted, float32 when ``None``. A tensor of
+    that type comes back as it is (same device, still in the autograd graph); any other
+    tensor, NumPy array or nested list is converted (on the tensor's device). The input
+    is never modified.
     """
     import torch  # here, so that the SfM modules do not load torch
 
+    dtype = torch.float32 if dtype is None else dtype
     if isinstance(value, torch.Tensor):
-        tensor = value if value.dtype == torch.float32 else value.to(torch.float32)
+        if value.is_complex():
+            raise ValueError(f"{name} must be a real tensor, got {value.dtype}")
+        tensor = value if value.dtype == dtype else value.to(dtype)
     else:
         try:
-            tensor = torch.as_tensor(np.asarray(value, dtype=np.float32))
+            array = np.asarray(value)
+            if array.dtype.kind not in "biuf":
+                raise TypeError(f"got values of type {array.dtype}")
+            tensor = torch.as_tensor(array.astype(np.float64)).to(dtype)
         except (TypeError, ValueError) as error:
             raise ValueError(
                 f"{name} must be a numeric tensor of shape {_shape_text(shape)}: {error}"
