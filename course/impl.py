@@ -122,6 +122,9 @@ SYLLABUS = {
     "nerf.encoding": 9,
     "nerf.rendering": 10,
     "nerf.model": 11,
+    "scnerf.camera": 12,
+    "scnerf.prd": 13,
+    "scnerf.curriculum": 13,
 }
 
 
