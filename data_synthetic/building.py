@@ -21,6 +21,20 @@ generated per rectangle from the seed: stone blocks, planks and paving with rand
 windows with random curtains, multi-scale value noise (grime) and blobs (stains, posters),
 so SIFT finds many distinct, repeatable features.
 
+Variants (the arguments of ``building_scene`` and ``write_building``): ``n_views``
+cameras spread evenly over an arc of ``arc_deg`` degrees (the default 5 over 40 degrees,
+each angle jittered by 15 % of the step), another ``image_size`` (``K`` scaled from the
+course's: ``f * s`` and ``(c + 0.5) * s - 0.5`` with ``s = W / 800`` across and ``H / 600``
+down, pixel centres staying at integer coordinates), and a radial ``distortion`` (k1, k2).
+The distortion is the model of module 12 (the self-calibrating camera), applied in
+normalised coordinates: a pixel ``x`` has ``n = K^-1 [u, v, 1]`` (first two components) and
+its ray has the undistorted direction ``R^T [n (1 + k1 r^2 + k2 r^4), 1]``, ``r^2 = n.n``;
+a point projects to the ``n`` that solves this (Newton's method, ``invert_radial``). The
+normalised coordinates do not depend on where the pixel centres are (integer here, i + 0.5
+in the NeRF frame, with ``cx``, ``cy`` shifted alike), so the coefficients mean the same in
+both frames. With the defaults (``distortion=(0, 0)``) nothing of this runs and the
+dataset is the 5-view one, byte for byte.
+
 Tracks: about 3000 points sampled on surfaces seen by the cameras (random pixels of each
 view, cast into the scene). A point is observed by a camera when it projects at least 8 px
 inside the image, its surface faces the camera (at less than ~80 degrees from the normal)
@@ -32,14 +46,17 @@ first image that sees it, with its observations in the later images (triples in
 increasing image order). Every observation gets Gaussian noise of std ``noise_px`` per
 coordinate; then ``round(outlier_fraction * T)`` of the T triples, at random, are replaced
 by a random in-image pixel whose Sampson distance to the row's first observation, under
-the true F of the pair (I, j), is at least ``outlier_min_px``. Colours are the shaded
-texture colour at the point.
+the true F of the pair (I, j), is at least ``outlier_min_px`` (F of the pinhole cameras: with
+a distortion the true epipolar curves bend by at most the distortion's displacement).
+Colours are the shaded texture colour at the point. With a distortion the observations
+are the distorted projections, so they agree with the images.
 
 ``ground_truth.json`` (written next to the dataset files) holds::
 
     generator, seed, noise_px, outlier_fraction, outlier_min_px, dropout
     image_size: [W, H]
     K: 3x3
+    k1, k2, distortion_model                        (only when a distortion is given)
     cameras: [{image_id, C: [x, y, z], R: 3x3 world-to-camera}, ...]      (image order)
     points: {X: [[x, y, z], ...], color: [[r, g, b], ...]}                  (point ids 0..)
     matching: [{file: "matchingI.txt", image_id: I,
@@ -53,10 +70,14 @@ and observations in the order of ``course.provided.sfm_dataset.SfMDataset``.
 Public API
 ----------
 ``COURSE_K``, ``IMAGE_SIZE``
-``building_scene(seed=0) -> BuildingScene``  the rectangles, their textures and cameras
+``building_scene(seed=0, *, n_views=5, image_size=(800, 600), arc_deg=40,
+distortion=(0, 0)) -> BuildingScene``  the rectangles, their textures and cameras
 ``render_view(scene, index) -> (H, W, 3) uint8``
 ``cast_rays(planes, origin, directions) -> dict``  nearest hit (t, rectangle, a, b) per ray
-``write_building(folder, *, seed=0, noise_px=0.5, outlier_fraction=0.10, images=True, ...)``
+``project_distorted(scene, index, X) -> (N, 2)``   pixels of world points in view ``index``
+``apply_radial(n, k)``, ``invert_radial(n_u, k)``  the radial model and its inverse
+``write_building(folder, *, seed=0, noise_px=0.5, outlier_fraction=0.10, images=True, ...,
+n_views=5, image_size=(800, 600), arc_deg=40, distortion=None)``
 ``load_ground_truth(folder) -> dict``
 """
 
@@ -79,10 +100,13 @@ __all__ = [
     "IMAGE_SIZE",
     "BuildingScene",
     "Plane",
+    "apply_radial",
     "building_scene",
     "cast_rays",
+    "invert_radial",
     "load_ground_truth",
     "pair_outliers",
+    "project_distorted",
     "render_view",
     "write_building",
 ]
@@ -97,6 +121,13 @@ COURSE_K = np.array(
 )
 IMAGE_SIZE = (800, 600)  # (W, H)
 N_VIEWS = 5
+ARC_DEG = 40.0
+DISTORTION_MODEL = (
+    "radial, as the self-calibrating camera of module 12: a pixel's normalised coordinates "
+    "n = ((u - cx) / fx, (v - cy) / fy) give the ray of the pinhole point "
+    "n (1 + k1 r^2 + k2 r^4), r^2 = n.n; applied in normalised coordinates, which are the "
+    "same in the OpenCV integer-centre frame of this dataset and in the i + 0.5 frame"
+)
 SUPERSAMPLE = 2
 BORDER_PX = 8.0  # observations stay this far inside the image, so noise keeps them in
 MIN_FACING_COS = 0.17  # ~80 degrees: surfaces seen more obliquely give no features
@@ -132,7 +163,8 @@ class Plane:
 
 @dataclass
 class BuildingScene:
-    """The rectangles and the cameras: ``Cs`` (5, 3), ``Rs`` (5, 3, 3), shared ``K``."""
+    """The rectangles and the cameras: ``Cs`` (V, 3), ``Rs`` (V, 3, 3), shared ``K`` and
+    radial ``distortion`` (k1, k2)."""
 
     planes: list[Plane]
     K: np.ndarray
@@ -140,6 +172,11 @@ class BuildingScene:
     Rs: np.ndarray
     image_size: tuple[int, int]
     seed: int
+    distortion: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def n_views(self) -> int:
+        return len(self.Cs)
 
 
 # ----------------------------------------------------------------------------- textures
@@ -362,12 +399,39 @@ def _rect(name, kind, start, end, z0, height, ppm, rng) -> Plane:
     )
 
 
-def building_scene(seed: int = 0) -> BuildingScene:
-    """The building's rectangles (textures from ``seed``) and the 5 cameras.
+def _scaled_K(image_size: tuple[int, int]) -> np.ndarray:
+    """The course's K for another image size (pixel centres stay at integer coordinates)."""
+    if tuple(image_size) == IMAGE_SIZE:
+        return COURSE_K.copy()
+    sx, sy = image_size[0] / IMAGE_SIZE[0], image_size[1] / IMAGE_SIZE[1]
+    K = COURSE_K.copy()
+    K[0, 0], K[1, 1] = K[0, 0] * sx, K[1, 1] * sy
+    K[0, 2], K[1, 2] = (K[0, 2] + 0.5) * sx - 0.5, (K[1, 2] + 0.5) * sy - 0.5
+    return K
 
-    The geometry is fixed; the seed chooses the textures and jitters the cameras.
+
+def building_scene(
+    seed: int = 0,
+    *,
+    n_views: int = N_VIEWS,
+    image_size: tuple[int, int] = IMAGE_SIZE,
+    arc_deg: float = ARC_DEG,
+    distortion: tuple[float, float] = (0.0, 0.0),
+) -> BuildingScene:
+    """The building's rectangles (textures from ``seed``) and its ``n_views`` cameras.
+
+    The geometry is fixed; the seed chooses the textures and jitters the cameras, which
+    stand evenly over an arc of ``arc_deg`` degrees in front of the building. The
+    defaults give the 5-view dataset. ``image_size`` is (W, H); ``distortion`` (k1, k2).
     """
     seed = int(seed)
+    n_views = int(n_views)
+    if n_views < 2:
+        raise ValueError(f"n_views must be at least 2, got {n_views}")
+    width, height = (int(v) for v in image_size)
+    if width < 16 or height < 16:
+        raise ValueError(f"image_size must be at least 16 x 16, got {tuple(image_size)}")
+    k1, k2 = _coefficients(distortion)
 
     def rng(k):  # one stream per rectangle, so textures do not depend on each other
         return np.random.default_rng([seed, k])
@@ -413,20 +477,25 @@ def building_scene(seed: int = 0) -> BuildingScene:
     for plane in planes:
         plane.shade = float(0.45 + 0.55 * max(0.0, plane.normal @ SUN))
 
-    # A walk along an arc in front of the building, about 10 degrees per step.
+    # A walk along an arc in front of the building (by default 10 degrees per step),
+    # each angle jittered by 15 % of the step.
     r = np.random.default_rng([seed, 100])
     target = np.array([0.0, -1.0, 3.6])
-    angles = np.radians(np.array([-20.0, -10.0, 0.0, 10.0, 20.0]) + r.uniform(-1.5, 1.5, 5))
-    radius = 17.0 + r.uniform(-1.0, 1.0, 5)
+    step = float(arc_deg) / (n_views - 1)
+    jitter = 1.5 * step / 10.0
+    angles = np.linspace(-0.5 * float(arc_deg), 0.5 * float(arc_deg), n_views)
+    angles = np.radians(angles + r.uniform(-jitter, jitter, n_views))
+    radius = 17.0 + r.uniform(-1.0, 1.0, n_views)
     Cs = np.column_stack(
         [
             target[0] + radius * np.sin(angles),
             target[1] - radius * np.cos(angles),
-            r.uniform(1.5, 1.7, 5),
+            r.uniform(1.5, 1.7, n_views),
         ]
     )
     Rs = np.stack([look_at(C, target + r.normal(0, 0.3, 3)) for C in Cs])
-    return BuildingScene(planes, COURSE_K.copy(), Cs, Rs, IMAGE_SIZE, seed)
+    K = _scaled_K((width, height))
+    return BuildingScene(planes, K, Cs, Rs, (width, height), seed, (k1, k2))
 
 
 # ----------------------------------------------------------------------------- ray casting
@@ -483,10 +552,83 @@ def _sample_texture(plane: Plane, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out.reshape(-1, 3)[:m]
 
 
-def _pixel_rays(K: np.ndarray, R: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+def _coefficients(k) -> tuple[float, float]:
+    values = np.asarray(k, dtype=np.float64).reshape(-1)
+    if values.shape != (2,) or not np.all(np.isfinite(values)):
+        raise ValueError(f"k must be two finite numbers (k1, k2), got {k!r}")
+    return float(values[0]), float(values[1])
+
+
+def apply_radial(n: np.ndarray, k) -> np.ndarray:
+    """The radial model: normalised image coordinates ``n`` (N, 2) -> ``n (1 + k1 r^2 +
+    k2 r^4)`` (N, 2), ``r^2 = n.n``: the pinhole coordinates of the pixel's ray."""
+    n = np.asarray(n, dtype=np.float64)
+    if n.ndim != 2 or n.shape[1] != 2:
+        raise ValueError(f"n must have shape (N, 2), got {n.shape}")
+    k1, k2 = _coefficients(k)
+    r2 = n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1]
+    return n * (1.0 + k1 * r2 + k2 * r2 * r2)[:, None]
+
+
+def invert_radial(n_u: np.ndarray, k, iterations: int = 50) -> np.ndarray:
+    """The inverse of :func:`apply_radial`: the ``n`` (N, 2) with ``apply_radial(n) = n_u``.
+
+    Solves ``rho (1 + k1 rho^2 + k2 rho^4) = |n_u|`` for the radius ``rho`` of ``n`` by
+    Newton's method from ``rho = |n_u|`` (for k1, k2 >= 0 the left side is increasing and
+    convex, so the iterates fall monotonically onto the root); ``n = n_u rho / |n_u|``.
+    Raises ``ValueError`` where it does not converge (a radius beyond the model's
+    monotone range, for negative coefficients).
+    """
+    n_u = np.asarray(n_u, dtype=np.float64)
+    if n_u.ndim != 2 or n_u.shape[1] != 2:
+        raise ValueError(f"n_u must have shape (N, 2), got {n_u.shape}")
+    k1, k2 = _coefficients(k)
+    rho_u = np.sqrt(n_u[:, 0] * n_u[:, 0] + n_u[:, 1] * n_u[:, 1])
+    rho = rho_u.copy()
+    for _ in range(iterations):
+        r2 = rho * rho
+        residual = rho * (1.0 + k1 * r2 + k2 * r2 * r2) - rho_u
+        slope = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            step = residual / slope
+        rho = rho - step
+        if not np.any(np.abs(step) > 1e-15 * (1.0 + rho)):
+            break
+    r2 = rho * rho
+    residual = np.abs(rho * (1.0 + k1 * r2 + k2 * r2 * r2) - rho_u)
+    slope = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2
+    if not np.all((residual <= 1e-12 * (1.0 + rho_u)) & (rho >= 0) & (slope > 0)):
+        raise ValueError(
+            f"invert_radial: no monotone inverse for k = ({k1}, {k2}) up to the radius "
+            f"{float(rho_u.max()):.4g}"
+        )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(rho_u > 0, rho / rho_u, 1.0)
+    return n_u * scale[:, None]
+
+
+def _pixel_rays(
+    K: np.ndarray, R: np.ndarray, u: np.ndarray, v: np.ndarray, distortion=(0.0, 0.0)
+) -> np.ndarray:
     """World directions (N, 3) of the rays through pixels ``u``, ``v`` (N,)."""
-    M = np.linalg.inv(K).T @ R  # row-wise R^T K^-1 [u, v, 1]
-    return u[:, None] * M[0] + v[:, None] * M[1] + M[2]
+    if distortion[0] == 0 and distortion[1] == 0:
+        M = np.linalg.inv(K).T @ R  # row-wise R^T K^-1 [u, v, 1]
+        return u[:, None] * M[0] + v[:, None] * M[1] + M[2]
+    K_inv = np.linalg.inv(K)
+    n = u[:, None] * K_inv[:, 0] + v[:, None] * K_inv[:, 1] + K_inv[:, 2]
+    n_u = apply_radial(n[:, :2] / n[:, 2:], distortion)
+    return n_u[:, :1] * R[0] + n_u[:, 1:] * R[1] + R[2]
+
+
+def project_distorted(scene: BuildingScene, index: int, X: np.ndarray) -> np.ndarray:
+    """Pixels (N, 2) of world points ``X`` (N, 3) in view ``index`` (0-based), with the
+    scene's distortion (``project`` itself when there is none)."""
+    K, C, R = scene.K, scene.Cs[index], scene.Rs[index]
+    if scene.distortion[0] == 0 and scene.distortion[1] == 0:
+        return project(K, C, R, X)
+    camera = (np.asarray(X, dtype=np.float64) - C) @ R.T
+    n = invert_radial(camera[:, :2] / camera[:, 2:], scene.distortion)
+    return n @ K[:2, :2].T + K[:2, 2]
 
 
 def _shade(scene: BuildingScene, hits: dict, directions: np.ndarray) -> np.ndarray:
@@ -511,7 +653,7 @@ def render_view(scene: BuildingScene, index: int) -> np.ndarray:
     us = (np.arange(width * s) + 0.5) / s - 0.5
     vs = (np.arange(height * s) + 0.5) / s - 0.5
     u, v = np.meshgrid(us, vs)
-    directions = _pixel_rays(scene.K, scene.Rs[index], u.ravel(), v.ravel())
+    directions = _pixel_rays(scene.K, scene.Rs[index], u.ravel(), v.ravel(), scene.distortion)
     hits = cast_rays(scene.planes, scene.Cs[index], directions)
     color = _shade(scene, hits, directions).reshape(height, s, width, s, 3).mean(axis=(1, 3))
     return np.clip(np.round(color * 255.0), 0, 255).astype(np.uint8)
@@ -530,7 +672,7 @@ def _visibility(scene: BuildingScene, X: np.ndarray, plane_of: np.ndarray) -> np
         distance = np.linalg.norm(to_camera, axis=1)
         facing = np.sum(normals * to_camera, axis=1) / distance > MIN_FACING_COS
         in_front = (X - C) @ R[2] > 0.1
-        x = project(scene.K, C, R, X)
+        x = project_distorted(scene, c, X)
         inside = (x[:, 0] >= BORDER_PX - 0.5) & (x[:, 0] <= width - 0.5 - BORDER_PX)
         inside &= (x[:, 1] >= BORDER_PX - 0.5) & (x[:, 1] <= height - 0.5 - BORDER_PX)
         hits = cast_rays(scene.planes, C, X - C)  # the point itself is at t = 1
@@ -547,7 +689,7 @@ def _sample_points(scene: BuildingScene, rng, n_tracks: int, dropout: float):
     for C, R in zip(scene.Cs, scene.Rs, strict=True):
         u = rng.uniform(BORDER_PX, width - 1 - BORDER_PX, per_view)
         v = rng.uniform(BORDER_PX, height - 1 - BORDER_PX, per_view)
-        d = _pixel_rays(scene.K, R, u, v)
+        d = _pixel_rays(scene.K, R, u, v, scene.distortion)
         hits = cast_rays(scene.planes, C, d)
         # The far grass has no features worth tracking (and is nearly at the horizon).
         ok = (hits["plane"] >= 0) & (hits["plane"] != len(scene.planes) - 1)
@@ -606,13 +748,20 @@ def write_building(
     n_tracks: int = 3000,
     dropout: float = 0.2,
     outlier_min_px: float = 10.0,
+    n_views: int = N_VIEWS,
+    image_size: tuple[int, int] = IMAGE_SIZE,
+    arc_deg: float = ARC_DEG,
+    distortion: tuple[float, float] | None = None,
 ) -> Path:
     """Write the building dataset into ``folder`` (created if needed); returns the folder.
 
-    Files: ``calibration.txt``, ``matching1.txt ... matching4.txt`` (via
-    ``course.provided.sfm_dataset.write_sfm_dataset``), ``1.png ... 5.png`` when
-    ``images`` is true, and ``ground_truth.json`` (see the module docstring). Deterministic:
-    the same arguments give byte-identical text files and identical pixels.
+    Files: ``calibration.txt``, ``matching1.txt ... matching{V-1}.txt`` (via
+    ``course.provided.sfm_dataset.write_sfm_dataset``), ``1.png ... V.png`` when
+    ``images`` is true, and ``ground_truth.json`` (see the module docstring). ``n_views``,
+    ``image_size``, ``arc_deg`` and ``distortion`` (k1, k2) go to ``building_scene``; with
+    a ``distortion`` (even (0, 0)) ``ground_truth.json`` also holds ``k1``, ``k2`` and
+    ``distortion_model``, and ``calibration.txt`` is still the K of the pinhole part.
+    Deterministic: the same arguments give byte-identical text files and identical pixels.
     """
     if noise_px < 0:
         raise ValueError(f"noise_px must be >= 0, got {noise_px}")
@@ -622,7 +771,14 @@ def write_building(
         raise ValueError(f"dropout must be in [0, 1), got {dropout}")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    scene = building_scene(seed)
+    scene = building_scene(
+        seed,
+        n_views=n_views,
+        image_size=image_size,
+        arc_deg=arc_deg,
+        distortion=(0.0, 0.0) if distortion is None else distortion,
+    )
+    n_views = scene.n_views
     rng = np.random.default_rng([int(seed), 200])
     X, plane_of, seen = _sample_points(scene, rng, int(n_tracks), dropout)
     colors = _point_colors(scene, X, plane_of)
@@ -631,17 +787,17 @@ def write_building(
     # is its row's own observation, the rest its triples.
     point_idx, camera_idx = np.nonzero(seen)
     uv_true = np.zeros((len(point_idx), 2))
-    for c in range(N_VIEWS):
+    for c in range(n_views):
         here = camera_idx == c
-        uv_true[here] = project(scene.K, scene.Cs[c], scene.Rs[c], X[point_idx[here]])
+        uv_true[here] = project_distorted(scene, c, X[point_idx[here]])
     uv = uv_true + rng.normal(0.0, noise_px, uv_true.shape)
     is_first = np.r_[True, point_idx[1:] != point_idx[:-1]]
     first = np.flatnonzero(is_first)[point_idx]  # index of each observation's row start
 
     triples = np.flatnonzero(~is_first)
-    F_pair = np.zeros((N_VIEWS, N_VIEWS, 3, 3))
-    for i in range(N_VIEWS):
-        for j in range(i + 1, N_VIEWS):
+    F_pair = np.zeros((n_views, n_views, 3, 3))
+    for i in range(n_views):
+        for j in range(i + 1, n_views):
             F_pair[i, j] = fundamental_from_poses(
                 scene.K, scene.Cs[i], scene.Rs[i], scene.K, scene.Cs[j], scene.Rs[j]
             )
@@ -673,11 +829,11 @@ def write_building(
         )
         for p, (s, e) in enumerate(zip(starts, ends, strict=True))
     ]
-    write_sfm_dataset(folder, scene.K, rows, n_images=N_VIEWS)
+    write_sfm_dataset(folder, scene.K, rows, n_images=n_views)
 
     first_image = camera_idx[starts] + 1
     matching = []
-    for image_id in range(1, N_VIEWS):
+    for image_id in range(1, n_views):
         points = np.flatnonzero(first_image == image_id)
         matching.append(
             {
@@ -698,9 +854,14 @@ def write_building(
         "dropout": float(dropout),
         "image_size": list(scene.image_size),
         "K": scene.K.tolist(),
+    }
+    if distortion is not None:
+        truth["k1"], truth["k2"] = scene.distortion
+        truth["distortion_model"] = DISTORTION_MODEL
+    truth |= {
         "cameras": [
             {"image_id": c + 1, "C": _round(scene.Cs[c], 9), "R": _round(scene.Rs[c], 12)}
-            for c in range(N_VIEWS)
+            for c in range(n_views)
         ],
         "points": {"X": _round(X, 6), "color": colors.tolist()},
         "matching": matching,
@@ -710,7 +871,7 @@ def write_building(
     if images:
         import imageio.v3 as iio
 
-        for c in range(N_VIEWS):
+        for c in range(n_views):
             iio.imwrite(folder / f"{c + 1}.png", render_view(scene, c))
     return folder
 
@@ -719,7 +880,8 @@ def load_ground_truth(folder) -> dict:
     """Read ``ground_truth.json`` of a building dataset into numpy arrays.
 
     Returns a dict with ``seed``, ``noise_px``, ``outlier_fraction``, ``outlier_min_px``,
-    ``dropout``, ``image_size`` (W, H), ``K`` (3, 3), ``image_id`` (V,), ``C`` (V, 3),
+    ``dropout``, ``image_size`` (W, H), ``K`` (3, 3), ``distortion`` (k1, k2) ((0, 0)
+    when the file has none), ``image_id`` (V,), ``C`` (V, 3),
     ``R`` (V, 3, 3), ``X`` (P, 3), ``color`` (P, 3) uint8, and, in the order of
     ``SfMDataset`` (files in order, rows in file order, each row's own observation then
     its triples): ``row_image`` (R,) and ``row_point`` (R,) the point of each row, and
@@ -745,6 +907,7 @@ def load_ground_truth(folder) -> dict:
         "dropout": truth["dropout"],
         "image_size": tuple(truth["image_size"]),
         "K": np.asarray(truth["K"], dtype=np.float64),
+        "distortion": (float(truth.get("k1", 0.0)), float(truth.get("k2", 0.0))),
         "image_id": np.array([c["image_id"] for c in cameras], dtype=np.int64),
         "C": np.array([c["C"] for c in cameras], dtype=np.float64),
         "R": np.array([c["R"] for c in cameras], dtype=np.float64),
