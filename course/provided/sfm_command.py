@@ -7,8 +7,20 @@ matched first into ``OUT/matching/``), and writes
 
 - ``OUT/sparse/{cameras,images,points3D}.txt``: COLMAP's text model;
 - ``OUT/points.ply``: the point cloud, coloured where the images are present;
+- ``OUT/transforms_train.json``, ``OUT/transforms_test.json``: the registered cameras
+  as a NeRF dataset in the self-calibration layout (OpenGL camera-to-world poses,
+  ``fl_x, fl_y, cx, cy`` in the NeRF pixel frame, ``k1 = k2 = 0``, ``w, h``, ``near``,
+  ``far``, ``file_path`` pointing at the dataset's images), so that
+  ``course nerf train --data OUT`` runs on the result; every 8th registered image (0, 8,
+  16, ... in image order) is a test view, or the middle one with fewer than 8; and, when
+  ``DATA_DIR`` has ``ground_truth.json``, ``OUT/ground_truth.json`` with the true camera
+  and poses of the same frames. Without images (matching files alone) they are not
+  written, and the report and the summary say why. ``course.provided.nerf_export``
+  documents the rules (near and far included);
 - ``OUT/report.json``: the reprojection error after every stage, the final one, the
-  seconds of every step and, when ``DATA_DIR`` has ``ground_truth.json``, the accuracy.
+  seconds of every step, when ``DATA_DIR`` has ``ground_truth.json`` the accuracy, and
+  under ``nerf`` what went into the transforms files (the split, near and far, the
+  images left out: unregistered or without a file).
 
 It never changes a file of ``DATA_DIR``. When it fails, what it created goes: ``OUT``
 itself (and the parents it made) when it did not exist before, else the entries of
@@ -33,6 +45,7 @@ from .. import impl
 from .alignment import reconstruction_accuracy
 from .colmap_io import write_colmap_text, write_ply
 from .features import find_images, match_images
+from .nerf_export import write_transforms
 from .reconstruction import Reconstruction
 from .sfm_dataset import DatasetFormatError, load_sfm_dataset
 
@@ -50,8 +63,10 @@ def run(args: argparse.Namespace) -> int:
 def reconstruct_dataset(
     data_dir: str | Path, out: str | Path, from_images: bool = False, seed: int = 0
 ) -> dict:
-    """Reconstruct ``data_dir`` and write ``out/sparse/``, ``out/points.ply`` and
-    ``out/report.json`` (see the module's docstring); return the report.
+    """Reconstruct ``data_dir`` and write ``out/sparse/``, ``out/points.ply``,
+    ``out/transforms_{train,test}.json`` (with images), ``out/ground_truth.json`` (with
+    images and a ground truth) and ``out/report.json`` (see the module's docstring);
+    return the report.
 
     The report is returned as it is built, with NumPy types and NaN where there is no
     value; ``report.json`` holds it as strict JSON (NaN and inf as null). On failure,
@@ -93,7 +108,27 @@ def summary_lines(report: dict, out: Path) -> list[str]:
             f"{accuracy['rotation_deg']['max']:.3f} deg, centre error at most "
             f"{100 * accuracy['centre_fraction']['max']:.3f}% of the scene size"
         )
-    lines.append(f"wrote {out}/sparse/ (COLMAP text model), {out}/points.ply and {out}/report.json")
+    nerf = report.get("nerf")
+    if nerf and nerf["written"]:
+        lines.append(
+            f"NeRF dataset: {len(nerf['train'])} train and {len(nerf['test'])} test views "
+            f"(test: images {', '.join(map(str, nerf['test']))}), near {nerf['near']:.4g}, "
+            f"far {nerf['far']:.4g}"
+        )
+        left_out = nerf["left_out"]["unregistered"] + nerf["left_out"]["no_image"]
+        if left_out:
+            lines.append(
+                f"left out of it: images {', '.join(map(str, sorted(left_out)))} "
+                "(unregistered or without an image file)"
+            )
+    elif nerf:
+        lines.append(f"no transforms_*.json written: {nerf['reason']}")
+    written = ", ".join(f"{out}/{name}" for name in nerf["files"]) if nerf else ""
+    lines.append(
+        f"wrote {out}/sparse/ (COLMAP text model), {out}/points.ply, "
+        + (f"{written} " if written else "")
+        + f"and {out}/report.json"
+    )
     return lines
 
 
@@ -138,8 +173,15 @@ def _reconstruct(data: Path, out: Path, from_images: bool, seed: int) -> dict:
     write_ply(out / "points.ply", reconstruction.X, reconstruction.colors)
     seconds["writing"] = time.perf_counter() - start
 
+    start = time.perf_counter()
+    truth_file = data / "ground_truth.json"
+    nerf = write_transforms(
+        reconstruction, dataset, out, truth_file if truth_file.is_file() else None
+    )
+    seconds["transforms"] = time.perf_counter() - start
+
     accuracy = None
-    if (data / "ground_truth.json").is_file():
+    if truth_file.is_file():
         truth = load_ground_truth(data)
         accuracy = reconstruction_accuracy(reconstruction, truth, None if from_images else dataset)
         if not from_images:
@@ -160,9 +202,10 @@ def _reconstruct(data: Path, out: Path, from_images: bool, seed: int) -> dict:
         "stages": reconstruction.stage_table(),
         "final": reconstruction.summary(),
         "accuracy": accuracy,
+        "nerf": nerf,
         "seconds": seconds,
         "files": {"model": "sparse/", "ply": "points.ply", "matching": "matching/"
-                  if from_images else None},
+                  if from_images else None, "nerf": nerf["files"]},
     }  # fmt: skip
     (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2) + "\n")
     return report
