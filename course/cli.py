@@ -130,9 +130,71 @@ def build_parser() -> argparse.ArgumentParser:
     sfm.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     _common(sfm)
     _nerf_commands(commands)
+    _scnerf_commands(commands)
     if REFERENCE:
         _instructor_commands(commands)
     return parser
+
+
+def _scnerf_commands(commands) -> None:
+    """course scnerf train (modules 12 and 13's trainer)."""
+    scnerf = commands.add_parser(
+        "scnerf",
+        help="train a self-calibrating NeRF: the scene and the camera together",
+        description="Train the self-calibrating NeRF of modules 12 and 13 (course/scnerf/).",
+    )
+    scnerf_commands = scnerf.add_subparsers(dest="scnerf_command", required=True, metavar="COMMAND")
+    train = scnerf_commands.add_parser(
+        "train",
+        help="learn the camera with the scene; writes camera.json and metrics.json",
+        description=(
+            "Train a NeRF whose rays come from course/scnerf/camera.py's "
+            "SelfCalibratingCamera on the self-calibration dataset DIR "
+            "(transforms_{train,test}.json hold the initial camera, ground_truth.json, when "
+            "present, the truth), with the projected ray distance on SIFT correspondences "
+            "and the curriculum of course/scnerf/curriculum.py. Writes OUT/camera.json (the "
+            "learned fl_x, fl_y, cx, cy, k1, k2 and poses), OUT/metrics.json (PSNR and SSIM "
+            "of the held-out views after aligning the poses, the camera's errors when the "
+            "truth is known), OUT/test/ and OUT/checkpoint.pt."
+        ),
+    )
+    train.add_argument("--data", type=Path, required=True, metavar="DIR", help="the dataset")
+    train.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    train.add_argument(
+        "--init",
+        choices=("given", "self"),
+        default="given",
+        help="start from the dataset's camera (given, the default) or from the paper's "
+        "self-calibration start (focal = image width, centred principal point, no "
+        "distortion, identity poses: for forward-facing captures)",
+    )
+    train.add_argument(
+        "--stages",
+        default="camera,distortion,prd",
+        help="the curriculum's stages after NeRF alone, comma separated, from camera "
+        "(intrinsics and extrinsics), distortion (radial and ray offsets) and prd (the "
+        "projected ray distance); 'none' freezes the camera (default: all three)",
+    )
+    train.add_argument(
+        "--schedule",
+        default="0.1,0.3,0.5",
+        help="when camera, distortion and prd start, as fractions of the budget "
+        "(default 0.1,0.3,0.5)",
+    )
+    train.add_argument(
+        "--preset", choices=("tiny", "cpu", "paper"), default="cpu", help="the NeRF preset"
+    )
+    train.add_argument(
+        "--max-minutes", type=float, default=None, help="training time budget in minutes"
+    )
+    train.add_argument(
+        "--iterations", type=int, default=None, help="steps, instead of the preset's"
+    )
+    train.add_argument(
+        "--resume", action="store_true", help="continue from OUT/checkpoint.pt if it exists"
+    )
+    train.add_argument("--seed", type=int, default=0, help="seed of every random choice")
+    _common(train)
 
 
 def _nerf_commands(commands) -> None:
@@ -318,6 +380,12 @@ def _nerf(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _scnerf(args: argparse.Namespace) -> int:
+    from .provided.scnerf_train import run
+
+    return run(args)
+
+
 def _release(args: argparse.Namespace) -> int:
     from .provided.release import ReleaseError, write_release
 
@@ -377,6 +445,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "data": _data,
     "sfm": _sfm,
     "nerf": _nerf,
+    "scnerf": _scnerf,
     "release": _release,
     "gradescope": _gradescope,
     "grade-batch": _grade_batch,

@@ -285,9 +285,12 @@ def _to_uint8(image) -> np.ndarray:
 def orbit_poses(c2w: torch.Tensor, n_frames: int = 40) -> torch.Tensor:
     """Camera-to-world matrices on a circle around the world z axis, at the mean radius
     and elevation of the cameras ``c2w``, looking at the scene's centre (the cameras'
-    look-at point)."""
+    look-at point; for a single camera, the point one unit ahead of it)."""
     centre, _ = scene_cube(c2w.cpu(), 1.0)
     offsets = c2w[:, :3, 3].cpu() - centre
+    if float(offsets.norm(dim=1).max()) < 1e-6:  # one camera (or all at one place)
+        offsets = c2w[:, :3, 2].cpu().mean(0, keepdim=True)  # orbit a unit ahead of it
+        centre = c2w[:, :3, 3].cpu().mean(0) - offsets[0]
     radius = float(offsets.norm(dim=1).mean())
     elevation = float(torch.asin((offsets[:, 2] / offsets.norm(dim=1)).clamp(-1, 1)).mean())
     poses = []

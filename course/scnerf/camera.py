@@ -166,7 +166,6 @@ class SelfCalibratingCamera(nn.Module):
         if not torch.allclose(R0.transpose(-1, -2) @ R0, eye, atol=1e-4):
             raise ValueError("c2w: the rotation part of every matrix must be orthonormal")
         k0 = check_tensor(distortion, "distortion", (2,), dtype=torch.float64)
-        n_images = len(c2w)
         dtype = torch.float32
         self.register_buffer("K0", K.to(dtype))
         self.register_buffer("R0", R0.to(dtype))

@@ -185,7 +185,6 @@ class SelfCalibratingCamera(nn.Module):
         if not torch.allclose(R0.transpose(-1, -2) @ R0, eye, atol=1e-4):
             raise ValueError("c2w: the rotation part of every matrix must be orthonormal")
         k0 = check_tensor(distortion, "distortion", (2,), dtype=torch.float64)
-        n_images = len(c2w)
         dtype = torch.float32
         self.register_buffer("K0", K.to(dtype))
         self.register_buffer("R0", R0.to(dtype))
@@ -193,7 +192,7 @@ class SelfCalibratingCamera(nn.Module):
         self.register_buffer("k0", k0.to(dtype))
         self.register_buffer("identity_6d", torch.tensor(IDENTITY_6D, dtype=dtype))
         # BEGIN SOLUTION
-        G = self.grid_size
+        G, n_images = self.grid_size, len(c2w)
         self.intrinsics_residual = nn.Parameter(torch.zeros(4, dtype=dtype))
         self.rotation_residual = nn.Parameter(torch.zeros(n_images, 6, dtype=dtype))
         self.translation_residual = nn.Parameter(torch.zeros(n_images, 3, dtype=dtype))

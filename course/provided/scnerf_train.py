@@ -1,0 +1,641 @@
+"""``course scnerf train``: a NeRF that learns its camera (modules 12 and 13 at work).
+
+The loop of ``course nerf train`` (module 11's networks, ``render_rays``, the occupancy
+grid, checkpoints) with the rays made by the student's ``SelfCalibratingCamera``
+(module 12) instead of ``get_rays``, so that the photometric loss reaches the camera,
+plus the projected ray distance on correspondences and the curriculum (module 13):
+
+1. **Data**: a self-calibration dataset (``COURSE_SPEC.md``): ``transforms_train.json``
+   and ``transforms_test.json`` hold the initial camera (``fl_x, fl_y, cx, cy, k1, k2``,
+   the poses), ``ground_truth.json``, when present, the truth. ``--init given`` starts
+   from the transforms; ``--init self`` from the paper's start without COLMAP: focal
+   length = the image width (a 53 degree field of view), principal point at the centre,
+   no distortion, and every camera at the origin with the identity rotation (meant, as
+   in the paper, for forward-facing captures).
+2. **Correspondences** (``course.provided.correspondences``): SIFT on the training
+   images, pairs by viewing angle, ratio test, RANSAC; cached in
+   ``OUT/correspondences.npz``.
+3. **Each step**: a batch of random pixels of random training images, their rays by
+   ``camera(idx, pixels)``, ``render_rays``, the MSE of both passes; once the ``prd``
+   stage is on, ``+ prd_weight * mean(d)`` over a batch of correspondences, keeping only
+   those whose distance is defined (both t > 0) and under ``prd_threshold_px`` (wrong
+   matches that slipped through, and pairs the current camera cannot yet explain, do not
+   pull). Two Adam optimisers: the networks' (the NeRF preset's schedule) and the
+   camera's, one parameter group per camera group with its own learning rate
+   (``CAMERA_LR``, decayed tenfold over the run). Groups the curriculum has not started
+   have ``requires_grad`` off, so they neither move nor cost a gradient.
+4. **The curriculum** counts progress in thousandths of the budget (of the steps, or of
+   the time with ``--max-minutes``): ``Curriculum({"nerf": 0, "camera": 1000 * s[0],
+   ...})`` with the fractions ``schedule`` (default 0.1, 0.3, 0.5) for the stages
+   ``camera``, ``distortion``, ``prd`` that ``--stages`` keeps (default all three;
+   ``--stages none`` is NeRF on a frozen camera).
+5. **Evaluation**: the learned training poses are aligned to the reference ones (the
+   truth when known, else the initial transforms) by a similarity; the held-out views'
+   reference poses are carried into the learned frame by its inverse and rendered with
+   the learned intrinsics, distortion and offsets. With ground truth, the camera's
+   errors (``course.provided.calibration``) are recorded during training and at the end.
+
+Writes ``OUT/checkpoint.pt`` (resumable with ``--resume``), ``OUT/metrics.json``,
+``OUT/camera.json`` (the learned ``fl_x, fl_y, cx, cy`` in the dataset's pixel frame,
+centres at i + 0.5, ``k1, k2`` and ``frames[].transform_matrix`` of the training views,
+then the test views at their aligned poses), ``OUT/test/*.png`` and
+``OUT/correspondences.npz``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .. import impl
+from .blender import load_blender
+from .calibration import (
+    align_poses,
+    camera_errors,
+    image_pixels,
+    load_ground_truth,
+    map_poses,
+    pixel_ray_error,
+    pose_errors,
+    true_directions,
+)
+from .correspondences import DEFAULTS as MATCH_DEFAULTS
+from .correspondences import load_or_find
+from .metrics import image_psnr, psnr, ssim
+from .nerf_config import PRESETS
+from .nerf_train import (
+    TrainingError,
+    Views,
+    _all_finite,
+    _density_fn,
+    _fields,
+    _lr,
+    _parameters,
+    build_models,
+    load_checkpoint,
+    pick_device,
+    render_image,
+    save_checkpoint,
+    scene_cube,
+    write_renders,
+)
+from .occupancy import OccupancyGrid
+
+CHECKPOINT = "checkpoint.pt"
+STAGE_CHOICES = ("camera", "distortion", "prd")
+DEFAULT_SCHEDULE = (0.1, 0.3, 0.5)
+# Adam's step sizes per camera group at the start (decayed tenfold by the end). Adam moves
+# each parameter by about its learning rate per step, so these are in the parameters'
+# units: intrinsics in units of the focal length (scaled by it below), the 6D rotation in
+# radians, translations in units of the scene cube's half-size (scaled below), the
+# distortion coefficients as they are, and the offsets in camera-frame units.
+CAMERA_LR = {
+    "intrinsics": 2e-4,
+    "extrinsics_rotation": 2e-4,
+    "extrinsics_translation": 1e-4,
+    "distortion": 2e-4,
+    "ray_offsets": 1e-5,
+}
+PRD_BATCH = 512
+MAX_PROBES = 1 << 16
+
+
+@dataclass
+class SCTrainOptions:
+    data: Path
+    out: Path
+    init: str = "given"
+    stages: tuple[str, ...] = STAGE_CHOICES
+    schedule: tuple[float, float, float] = DEFAULT_SCHEDULE
+    preset: str = "cpu"
+    max_minutes: float | None = None
+    iterations: int | None = None
+    resume: bool = False
+    seed: int = 0
+    device: str | None = None
+    progress: bool = True
+    evaluate: bool = True
+    eval_views: int | None = None
+    curve_every_s: float = 15.0
+    checkpoint_every_s: float = 60.0
+    prd_weight: float = 1e-3
+    prd_threshold_px: float | None = None  # default: 3% of the image diagonal
+    grid_size: int = 10
+    matching: dict = field(default_factory=dict)  # correspondence options
+    overrides: dict = field(default_factory=dict)  # NeRF preset fields to change
+
+
+# --- data -------------------------------------------------------------------------------
+
+
+def _frames(folder: Path, split: str) -> list[str]:
+    data = json.loads((folder / f"transforms_{split}.json").read_text())
+    return [str(frame["file_path"]) for frame in data["frames"]]
+
+
+def self_start(height: int, width: int, n_images: int):
+    """The paper's start without COLMAP: K from the image size, identity poses at 0."""
+    K = np.array([[width, 0.0, width / 2], [0.0, width, height / 2], [0.0, 0.0, 1.0]])
+    return K, np.zeros(2), np.tile(np.eye(4), (n_images, 1, 1))
+
+
+def _curriculum(options: SCTrainOptions):
+    curriculum_module = impl.load("scnerf.curriculum")
+    starts = {"nerf": 0}
+    for stage, fraction in zip(STAGE_CHOICES, options.schedule, strict=True):
+        if stage in options.stages:
+            starts[stage] = int(round(1000 * fraction))
+    return curriculum_module.Curriculum(starts)
+
+
+# --- the camera's optimiser ------------------------------------------------------------
+
+
+def camera_optimizer(camera, focal: float, scene_scale: float) -> torch.optim.Adam:
+    groups = camera.parameter_groups()
+    rotation, translation = groups["extrinsics"]
+    settings = [
+        ("intrinsics", groups["intrinsics"], CAMERA_LR["intrinsics"] * focal),
+        ("extrinsics", [rotation], CAMERA_LR["extrinsics_rotation"]),
+        ("extrinsics", [translation], CAMERA_LR["extrinsics_translation"] * scene_scale),
+        ("distortion", groups["distortion"], CAMERA_LR["distortion"]),
+        ("ray_offsets", groups["ray_offsets"], CAMERA_LR["ray_offsets"]),
+    ]
+    return torch.optim.Adam(
+        [
+            {"params": params, "lr": lr, "initial_lr": lr, "name": name}
+            for name, params, lr in settings
+        ]
+    )
+
+
+def _set_trainable(camera, active: frozenset) -> None:
+    for name, params in camera.parameter_groups().items():
+        for p in params:
+            p.requires_grad_(name in active)
+
+
+# --- evaluation ---------------------------------------------------------------------------
+
+
+@torch.no_grad()
+def camera_frame_rays(camera, pixels: np.ndarray, image: int = 0) -> np.ndarray:
+    """The learned camera-frame rays (M, 3) of ``pixels``: world rays turned back by the pose."""
+    p = torch.as_tensor(pixels, dtype=torch.float32, device=camera.K0.device)
+    _, d = camera(image, p)
+    R = camera.c2w(torch.tensor([image]))[0, :3, :3]
+    return (d @ R).double().cpu().numpy()
+
+
+@torch.no_grad()
+def learned_state(camera) -> dict:
+    return {
+        "K": camera.intrinsics().double().cpu().numpy(),
+        "k": camera.distortion().double().cpu().numpy(),
+        "c2w": camera.c2w().double().cpu().numpy(),
+    }
+
+
+def calibration_report(camera, truth, train_true_c2w, height, width, stride=4) -> dict:
+    """The camera's errors against the truth (see ``course.provided.calibration``)."""
+    state = learned_state(camera)
+    pixels = image_pixels(height, width, stride)
+    ray_px, _ = pixel_ray_error(
+        camera_frame_rays(camera, pixels),
+        true_directions(truth.K, truth.distortion, pixels),
+        float(truth.K[0, 0]),
+    )
+    return {
+        "pixel_ray_error_px": ray_px,
+        **camera_errors(state["K"], state["k"], truth.K, truth.distortion),
+        **pose_errors(state["c2w"], train_true_c2w),
+    }
+
+
+def _test_camera(camera_module, camera, c2w_test: np.ndarray):
+    """A camera with the learned intrinsics, distortion and offsets at the poses given."""
+    K = camera.intrinsics().detach()
+    test = camera_module.SelfCalibratingCamera(
+        camera.height,
+        camera.width,
+        K.cpu(),
+        torch.as_tensor(c2w_test, dtype=torch.float32),
+        tuple(float(v) for v in camera.distortion().detach().cpu()),
+        camera.grid_size,
+    ).to(K.device)
+    with torch.no_grad():
+        test.ray_origin_offset.copy_(camera.ray_origin_offset)
+        test.ray_direction_offset.copy_(camera.ray_direction_offset)
+    return test
+
+
+@torch.no_grad()
+def _image_rays(camera, count: int, height: int, width: int, device):
+    pixels = torch.as_tensor(image_pixels(height, width), dtype=torch.float32, device=device)
+    origins, directions = [], []
+    for k in range(count):
+        o, d = camera(k, pixels)
+        origins.append(o.reshape(height, width, 3))
+        directions.append(d.reshape(height, width, 3))
+    return torch.stack(origins), torch.stack(directions)
+
+
+def _prd_values(prd_module, camera, matches, index=None) -> torch.Tensor:
+    device = camera.K0.device
+    index = slice(None) if index is None else index
+    return prd_module.projected_ray_distance(
+        camera,
+        torch.as_tensor(matches.idx_a[index], device=device),
+        torch.as_tensor(matches.idx_b[index], device=device),
+        torch.as_tensor(matches.p_a[index], dtype=torch.float32, device=device),
+        torch.as_tensor(matches.p_b[index], dtype=torch.float32, device=device),
+    )
+
+
+# --- training -----------------------------------------------------------------------------
+
+
+def train(options: SCTrainOptions) -> dict:
+    """Train NeRF and camera together; returns the metrics written to ``OUT/metrics.json``."""
+    from tqdm import tqdm
+
+    if options.init not in ("given", "self"):
+        raise ValueError(f"--init must be 'given' or 'self', got {options.init!r}")
+    unknown = set(options.stages) - set(STAGE_CHOICES)
+    if unknown:
+        raise ValueError(
+            f"--stages: unknown stage(s) {sorted(unknown)}; choose from {STAGE_CHOICES}"
+        )
+    if options.preset not in PRESETS:
+        raise ValueError(f"--preset must be one of {', '.join(PRESETS)}, got {options.preset!r}")
+    if options.max_minutes is not None and not options.max_minutes > 0:
+        raise ValueError(f"--max-minutes must be positive, got {options.max_minutes:g}")
+    if len(options.schedule) != 3 or not all(0 <= s < 1 for s in options.schedule):
+        raise ValueError(f"--schedule needs three fractions in [0, 1), got {options.schedule}")
+    preset = PRESETS[options.preset].replace(**options.overrides)
+    if options.iterations is not None:
+        preset = preset.replace(iterations=int(options.iterations))
+    data_dir, out = Path(options.data), Path(options.out)
+    device = pick_device(options.device)
+    torch.manual_seed(options.seed)
+    generator = torch.Generator(device=device).manual_seed(options.seed)
+    camera_module = impl.load("scnerf.camera")
+    prd_module = impl.load("scnerf.prd")
+    model_module = impl.load("nerf.model")
+    curriculum = _curriculum(options)
+
+    train_data = load_blender(data_dir, "train")
+    test_data = load_blender(data_dir, "test")
+    height, width, n_train = train_data.height, train_data.width, len(train_data)
+    truth = load_ground_truth(data_dir)
+    if options.init == "self":
+        K0, k0, c2w0 = self_start(height, width, n_train)
+    else:
+        K0 = train_data.K.double().numpy()
+        k0 = np.asarray(train_data.distortion, dtype=np.float64)
+        c2w0 = train_data.c2w.double().numpy()
+    camera = camera_module.SelfCalibratingCamera(
+        height, width, torch.as_tensor(K0, dtype=torch.float32),
+        torch.as_tensor(c2w0, dtype=torch.float32), tuple(float(v) for v in k0),
+        options.grid_size,
+    ).to(device)  # fmt: skip
+    coarse, fine = build_models(preset, device)
+    optimizer = torch.optim.Adam(_parameters(coarse, fine), lr=preset.lr)
+    centre, half_size = scene_cube(torch.as_tensor(c2w0, dtype=torch.float32), train_data.far)
+    if options.init == "self":
+        centre = torch.tensor([0.0, 0.0, -0.5 * (train_data.near + train_data.far)])
+    cam_optimizer = camera_optimizer(camera, float(K0[0, 0]), half_size)
+    grid = None
+    if preset.occupancy_grid:
+        grid = OccupancyGrid(centre, half_size, preset.grid_resolution, device=device)
+        grid.use_density = False
+
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint_path = out / CHECKPOINT
+    matches = load_or_find(
+        out / "correspondences.npz", train_data.images.numpy(), c2w0, **options.matching
+    )
+    diagonal = math.hypot(height, width)
+    threshold = options.prd_threshold_px or 0.03 * diagonal
+
+    step, elapsed, curve = 0, 0.0, []
+    budget_s = None if options.max_minutes is None else 60.0 * options.max_minutes
+    if options.resume and checkpoint_path.is_file():
+        state = load_checkpoint(checkpoint_path, device)
+        if state.get("kind") != "scnerf" or state["preset"]["name"] != preset.name:
+            raise TrainingError(
+                f"{checkpoint_path} is not an scnerf checkpoint of --preset {preset.name}"
+            )
+        coarse.load_state_dict(state["coarse"])
+        if fine is not None and state.get("fine") is not None:
+            fine.load_state_dict(state["fine"])
+        camera.load_state_dict(state["camera"])
+        optimizer.load_state_dict(state["optimizer"])
+        cam_optimizer.load_state_dict(state["camera_optimizer"])
+        if grid is not None and state.get("grid"):
+            grid = OccupancyGrid.from_state(state["grid"], device)
+        generator.set_state(state["generator"].to(generator.get_state().device))
+        step, elapsed, curve = state["step"], state["seconds"], state["curve"]
+        if state.get("budget_s") is not None and options.max_minutes is None:
+            budget_s = state["budget_s"]
+    total_steps = preset.iterations
+
+    def progress() -> float:
+        return elapsed / budget_s if budget_s is not None else step / max(total_steps, 1)
+
+    def tick() -> int:
+        return min(int(1000 * progress()), 1000)
+
+    def checkpoint_state() -> dict:
+        return {
+            "kind": "scnerf",
+            "preset": {**preset.__dict__, "skips": list(preset.skips)},
+            "coarse": coarse.state_dict(),
+            "fine": fine.state_dict() if fine is not None else None,
+            "camera": camera.state_dict(),
+            "camera_shape": [height, width, n_train, options.grid_size],
+            "optimizer": optimizer.state_dict(),
+            "camera_optimizer": cam_optimizer.state_dict(),
+            "grid": grid.state_dict() if grid is not None else None,
+            "step": step,
+            "seconds": elapsed,
+            "budget_s": budget_s,
+            "curve": curve,
+            "generator": generator.get_state(),
+            "init": options.init,
+            "stages": list(options.stages),
+            "data": str(data_dir.resolve()),
+            "implementation": impl.implementation(),
+        }
+
+    images = train_data.images.to(device)
+    fields = _fields(coarse, fine, grid)
+    train_true = truth.poses(train_data.file_paths) if truth is not None else None
+    probe_gen = torch.Generator().manual_seed(options.seed + 7)
+    probe_matches = torch.randperm(len(matches), generator=probe_gen)[:2000].numpy()
+
+    def record_curve() -> None:
+        if not _all_finite((coarse, fine, camera)):
+            raise TrainingError(f"training diverged at step {step}: parameters are not finite")
+        point = {"seconds": elapsed, "step": step, "stage": curriculum.stage(tick())}
+        if len(matches):
+            with torch.no_grad():
+                d = _prd_values(prd_module, camera, matches, probe_matches)
+            point["prd_px_median"] = (
+                float(torch.nanmedian(d)) if bool(torch.isfinite(d).any()) else None
+            )
+        if truth is not None:
+            point.update(calibration_report(camera, truth, train_true, height, width, stride=8))
+        curve.append(point)
+
+    if step == 0 and not curve:
+        record_curve()
+    bar = tqdm(
+        total=int(budget_s) if budget_s is not None else total_steps,
+        initial=int(elapsed) if budget_s is not None else step,
+        unit="s" if budget_s is not None else "it",
+        desc=f"scnerf {preset.name}",
+        disable=not options.progress,
+        dynamic_ncols=True,
+    )
+    last_curve, last_checkpoint = elapsed, elapsed
+    recent = []
+    n_pixels = height * width
+    try:
+        while (elapsed < budget_s) if budget_s is not None else (step < total_steps):
+            started = time.perf_counter()
+            groups = curriculum.groups(tick())
+            _set_trainable(camera, groups)
+            fraction = progress()
+            for group in optimizer.param_groups:
+                group["lr"] = _lr(preset, fraction)
+            for group in cam_optimizer.param_groups:
+                group["lr"] = group["initial_lr"] * 0.1 ** min(max(fraction, 0.0), 1.0)
+            flat = torch.randint(
+                n_train * n_pixels, (preset.batch_rays,), generator=generator, device=device
+            )
+            image_idx = flat // n_pixels
+            pixel = flat % n_pixels
+            rows, columns = pixel // width, pixel % width
+            pixels = torch.stack([columns, rows], dim=-1).float() + 0.5
+            target = images[image_idx, rows, columns]
+            rays_o, rays_d = camera(image_idx, pixels)
+            out_rays = model_module.render_rays(
+                fields[0], fields[1], rays_o, rays_d, train_data.near, train_data.far,
+                preset.n_coarse, preset.n_fine, perturb=True, white_background=True,
+                generator=generator,
+            )  # fmt: skip
+            loss_rgb = torch.mean((out_rays["coarse"]["rgb"] - target) ** 2)
+            final = out_rays.get("fine") or out_rays["coarse"]
+            mse_final = torch.mean((final["rgb"] - target) ** 2)
+            loss = loss_rgb + (mse_final if out_rays.get("fine") is not None else 0.0)
+            prd_used = 0
+            if "prd" in groups and len(matches):
+                pick = (
+                    torch.randint(
+                        len(matches),
+                        (min(PRD_BATCH, len(matches)),),
+                        generator=generator,
+                        device=device,
+                    )
+                    .cpu()
+                    .numpy()
+                )
+                d = _prd_values(prd_module, camera, matches, pick)
+                keep = torch.isfinite(d) & (d < threshold)
+                prd_used = int(keep.sum())
+                if prd_used:
+                    loss = loss + options.prd_weight * d[keep].mean()
+            if not bool(torch.isfinite(loss)):
+                raise TrainingError(f"training diverged at step {step}: the loss is not finite")
+            optimizer.zero_grad(set_to_none=True)
+            cam_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            if len(groups) > 1:
+                cam_optimizer.step()
+            step += 1
+            if grid is not None and step % 16 == 0:
+                grid.use_density = progress() >= preset.grid_warmup
+                cells = max(int(grid.hull.sum()), 1)
+                grid.refresh(
+                    _density_fn(coarse), fraction=min(1.0, MAX_PROBES / cells), generator=generator
+                )
+            elapsed += time.perf_counter() - started
+            recent.append(float(psnr(mse_final.detach())))
+            recent = recent[-50:]
+            bar.set_postfix(
+                stage=curriculum.stage(tick()), psnr=f"{np.mean(recent):.2f}", prd=prd_used
+            )
+            bar.update((int(elapsed) - bar.n) if budget_s is not None else 1)
+            if elapsed - last_curve >= options.curve_every_s:
+                record_curve()
+                last_curve = elapsed
+            if elapsed - last_checkpoint >= options.checkpoint_every_s:
+                save_checkpoint(checkpoint_path, checkpoint_state())
+                last_checkpoint = elapsed
+    finally:
+        bar.close()
+    record_curve()
+    save_checkpoint(checkpoint_path, checkpoint_state())
+    _set_trainable(camera, frozenset())
+
+    metrics = {
+        "kind": "scnerf",
+        "preset": preset.name,
+        "init": options.init,
+        "stages": list(options.stages),
+        "schedule": list(options.schedule),
+        "curriculum": curriculum.starts,
+        "implementation": impl.implementation(),
+        "data": str(options.data),
+        "device": str(device),
+        "iterations": step,
+        "seconds": elapsed,
+        "iterations_per_second": step / max(elapsed, 1e-9),
+        "correspondences": {**matches.summary(), "threshold_px": threshold},
+        "curve": curve,
+        "checkpoint": CHECKPOINT,
+    }
+    if len(matches):
+        with torch.no_grad():
+            d = _prd_values(prd_module, camera, matches)
+        finite = d[torch.isfinite(d)]
+        metrics["prd_px_median"] = float(finite.median()) if len(finite) else None
+        metrics["correspondences"]["used_final"] = int((finite < threshold).sum())
+    learned = learned_state(camera)
+    reference_train = train_true if train_true is not None else train_data.c2w.double().numpy()
+    if truth is not None:
+        metrics["camera"] = calibration_report(camera, truth, train_true, height, width, stride=1)
+        metrics["camera_start"] = curve[0] if curve else None
+    similarity = align_poses(learned["c2w"], reference_train)
+    test_reference = (
+        truth.poses(test_data.file_paths) if truth is not None else test_data.c2w.double().numpy()
+    )
+    test_c2w = map_poses(similarity.inverse(), test_reference)
+    write_camera_json(out / "camera.json", camera, data_dir, learned, test_c2w, train_data)
+    if options.evaluate:
+        test_camera = _test_camera(camera_module, camera, test_c2w)
+        rays_o, rays_d = _image_rays(test_camera, len(test_data), height, width, device)
+        views = Views(
+            rays_o=rays_o, rays_d=rays_d, rgb=test_data.images.to(device),
+            alphas=test_data.alphas, c2w=torch.as_tensor(test_c2w, dtype=torch.float32),
+            K=camera.intrinsics().detach().cpu(), height=height, width=width,
+            near=train_data.near, far=train_data.far,
+            names=[Path(p).stem for p in test_data.file_paths],
+        )  # fmt: skip
+        renders = write_renders(
+            out, views.evenly(options.eval_views), coarse, fine, grid, preset, orbit=False,
+            progress=options.progress,
+        )  # fmt: skip
+        metrics.update(renders)
+        metrics.update(
+            _train_scores(model_module, camera, fields, images, train_data, preset, options)
+        )
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
+@torch.no_grad()
+def _train_scores(model_module, camera, fields, images, data, preset, options) -> dict:
+    """PSNR and SSIM of (up to 8 evenly spaced) training views under the learned camera."""
+    for module in fields:
+        if module is not None:
+            module.eval()
+    count = min(len(data), options.eval_views or 8)
+    index = np.linspace(0, len(data) - 1, count).round().astype(int)
+    pixels = torch.as_tensor(image_pixels(data.height, data.width), dtype=torch.float32,
+                             device=images.device)  # fmt: skip
+    psnrs, ssims = [], []
+    for k in index.tolist():
+        o, d = camera(k, pixels)
+        shape = (data.height, data.width, 3)
+        image = render_image(model_module, *fields, o.reshape(shape), d.reshape(shape),
+                             data.near, data.far, preset)["rgb"]  # fmt: skip
+        truth = images[k].cpu()
+        psnrs.append(image_psnr(image, truth))
+        ssims.append(ssim(image, truth))
+    return {"train_psnr": float(np.mean(psnrs)), "train_ssim": float(np.mean(ssims))}
+
+
+def write_camera_json(
+    path: Path, camera, data_dir: Path, learned: dict, test_c2w, train_data
+) -> None:
+    """``OUT/camera.json``: the learned camera in the layout of ``transforms_*.json``."""
+    K, k = learned["K"], learned["k"]
+    train_paths = _frames(data_dir, "train")
+    test_paths = _frames(data_dir, "test")
+    frames = [
+        {"file_path": p, "split": "train", "transform_matrix": m.tolist()}
+        for p, m in zip(train_paths, learned["c2w"], strict=True)
+    ] + [
+        {"file_path": p, "split": "test", "transform_matrix": m.tolist()}
+        for p, m in zip(test_paths, test_c2w, strict=True)
+    ]
+    with torch.no_grad():
+        offsets = {
+            "grid_size": camera.grid_size,
+            "max_origin_offset": float(camera.ray_origin_offset.abs().max()),
+            "max_direction_offset": float(camera.ray_direction_offset.abs().max()),
+        }
+    data = {
+        "fl_x": float(K[0, 0]),
+        "fl_y": float(K[1, 1]),
+        "cx": float(K[0, 2]),
+        "cy": float(K[1, 2]),
+        "k1": float(k[0]),
+        "k2": float(k[1]),
+        "w": train_data.width,
+        "h": train_data.height,
+        "near": float(train_data.near),
+        "far": float(train_data.far),
+        "camera_model": "pinhole + radial (n_u = n (1 + k1 r^2 + k2 r^4), pixel to ray) "
+        "+ ray offsets (in checkpoint.pt); pixel centres at i + 0.5",
+        "ray_offsets": offsets,
+        "frames": frames,
+    }
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text(json.dumps(data, indent=2) + "\n")
+    temporary.replace(path)
+
+
+def run(args) -> int:
+    """``course scnerf train``: the command line's glue."""
+    if not Path(args.data).is_dir():
+        raise ValueError(f"{args.data}: dataset folder does not exist")
+    stages = tuple(s for s in args.stages.split(",") if s and s != "none")
+    schedule = tuple(float(s) for s in args.schedule.split(","))
+    options = SCTrainOptions(
+        data=Path(args.data), out=Path(args.out), init=args.init, stages=stages,
+        schedule=schedule, preset=args.preset, max_minutes=args.max_minutes,
+        iterations=args.iterations, resume=args.resume, seed=args.seed,
+    )  # fmt: skip
+    try:
+        metrics = train(options)
+    except TrainingError as error:
+        raise ValueError(str(error)) from None
+    nan = float("nan")
+    line = (
+        f"trained {metrics['iterations']} steps in {metrics['seconds']:.0f} s: test PSNR "
+        f"{metrics.get('test_psnr', nan):.2f} dB, SSIM {metrics.get('test_ssim', nan):.3f}"
+    )
+    if "camera" in metrics:
+        c = metrics["camera"]
+        line += (
+            f"; pixel rays {c['pixel_ray_error_px']:.2f} px, focal "
+            f"{100 * c['focal_error_x']:+.2f}%, principal point "
+            f"{c['principal_point_error_px']:.2f} px, rotations {c['rotation_deg_median']:.2f} deg"
+        )
+    print(line)
+    out = args.out
+    print(f"wrote {out}/camera.json, {out}/metrics.json, {out}/test/ and {out}/{CHECKPOINT}")
+    return 0
+
+
+__all__ = ["MATCH_DEFAULTS", "SCTrainOptions", "run", "train", "write_camera_json"]
