@@ -101,12 +101,13 @@ def true_directions(K: np.ndarray, k, pixels: np.ndarray) -> np.ndarray:
 
     The model of module 12: ``n = K^-1 (u, v)``, ``n_u = n (1 + k1 r^2 + k2 r^4)``.
     """
+    from data_synthetic.building import apply_radial  # the model the datasets are made with
+
     pixels = np.asarray(pixels, dtype=np.float64)
     y = (pixels[:, 1] - K[1, 2]) / K[1, 1]
     x = (pixels[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
-    r2 = x * x + y * y
-    factor = 1.0 + k[0] * r2 + k[1] * r2 * r2
-    return np.stack([x * factor, -y * factor, -np.ones_like(x)], axis=1)
+    n_u = apply_radial(np.stack([x, y], axis=1), k)
+    return np.stack([n_u[:, 0], -n_u[:, 1], -np.ones_like(x)], axis=1)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
