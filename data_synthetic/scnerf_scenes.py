@@ -55,7 +55,7 @@ direction. Albedos are procedural texture images generated from the seed (one ra
 stream per surface): "leaves" (dead leaves: overlapping ellipses of power-law sizes in
 colours around a hue, as natural images have edges and corners at every scale), "tiles"
 and "bricks" (blocks with a random tone each, stains and grime), all multiplied by
-multi-scale noise, so that SIFT finds many distinct features (about 50 to 150 per view at
+multi-scale noise, so that SIFT finds many distinct features (about 180 to 300 per view at
 128 x 96) and a NeRF has detail to fit. Rectangles look their texture up bilinearly at the
 hit's rectangle coordinates (``data_synthetic.building.Plane``); spheres blend three
 planar projections of their own textures (triplanar mapping, weights ``|n_i|^4``).
