@@ -86,6 +86,17 @@ also that ray's parameter ``t``. ``scene.json``: the primitives with their textu
 parameters, the light, the true and initial camera, the view layout, the perturbation,
 seed, size and samples.
 
+Primitives in ``scene.json`` (world units; the forward scene has world y up, the object
+scene world z up): ``rectangle`` {center, e1, e2, width, height}, the points ``center + a
+e1 + b e2`` with ``|a| <= width / 2``, ``|b| <= height / 2``, front normal ``e1 x e2``;
+``box`` {center, half_size, axes, no_bottom, inward}, ``axes`` the box-to-world rotation
+(its columns are the box's axes), drawn as its face rectangles (without the one facing
+down when ``no_bottom``, facing in for the room); ``sphere`` {center, radius}. Each has a
+``texture`` {kind, ppm (texels per unit), hue (degrees), and ``radii``, ``saturation``,
+``off_hue`` for "leaves" or ``block`` (w, h) for "tiles" and "bricks"}, the room one
+texture per face (``+x`` ... ``-z``); the seed and the primitive's index choose its
+random stream.
+
 ``near`` and ``far`` (the same in all three JSON files; forward 2 and 9, object 1.2 and 11.5)
 bound every hit of every rendered ray (asserted while rendering). Matrices are rounded to
 12 decimals before anything is rendered from them, so the files describe the images
@@ -182,13 +193,13 @@ OBJECT_ELEVATIONS_DEG = (12.0, 30.0)
 OBJECT_ARC_DEG = 150.0
 OBJECT_TEST = ((2, 7, 12), (3, 8, 13))  # per ring
 OBJECT_TARGET = (0.0, 0.0, 0.8)
+OBJECT_DISTANCE = 3.8
 DISTORTION_MODEL = (
     "radial, module 12's model: a pixel (u, v), in the frame of K where the centre of pixel "
     "column i, row j is (i + 0.5, j + 0.5), has n = ((u - cx) / fx, (v - cy) / fy), "
     "r^2 = n.n, n_u = n (1 + k1 r^2 + k2 r^4) and the camera-frame ray direction "
     "(n_u[0], -n_u[1], -1) (OpenGL camera: looking down -z, +y up); k1 > 0 is barrel"
 )
-OBJECT_DISTANCE = 3.8
 
 # The building for a NeRF: the arguments of data_synthetic.building.write_building.
 BUILDING_NERF = {
@@ -308,12 +319,13 @@ def _leaves(rng, shape, ppm, hue, radii, saturation, off_hue, coverage=2.5) -> n
     colours = np.round(colours * 255).astype(np.int64)
     canvas = np.zeros((rows, cols, 3), np.uint8)
     canvas[:] = colours[0]
-    shift = 4  # cv2 drawing in 1/16 texel
+    shift = 4  # cv2 draws in fixed point, 1 / 2^shift of a texel
+    one = 1 << shift
     for e in range(n):
         cv2.ellipse(
             canvas,
-            (int(round(cx[e] * 16)), int(round(cy[e] * 16))),
-            (int(round(r[e] * 16)), int(round(r[e] * aspect[e] * 16))),
+            (int(round(cx[e] * one)), int(round(cy[e] * one))),
+            (int(round(r[e] * one)), int(round(r[e] * aspect[e] * one))),
             float(angle[e]),
             0.0,
             360.0,
