@@ -8,8 +8,8 @@ against it:
 
 - **pose alignment**: the learned world frame is the initial one only up to a similarity
   (the scene can drift, grow or turn as a whole while the cameras learn), so learned
-  camera centres are mapped onto reference centres by the best similarity (Umeyama,
-  refit without outliers) before poses are compared, and held-out views are rendered at
+  cameras are mapped onto the reference ones by the best similarity (``align_poses``)
+  before poses are compared, and held-out views are rendered at
   their reference poses mapped back into the learned frame;
 - **pixel-ray error**: for every pixel, the angle between the learned and the true
   camera-frame ray, after the one rotation that best aligns the two bundles of rays (a
@@ -40,8 +40,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from .alignment import Similarity, robust_umeyama
+from .alignment import Similarity, project_to_rotation
 
 GROUND_TRUTH = "ground_truth.json"
 
@@ -125,8 +126,10 @@ def pixel_ray_error(directions, true_dirs, focal: float) -> tuple[float, np.ndar
     U, _, Vt = np.linalg.svd(b.T @ a)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
     Q = U @ D @ Vt  # b ~ Q a
-    cosines = np.clip(np.sum((a @ Q.T) * b, axis=1), -1.0, 1.0)
-    errors = np.arccos(cosines) * float(focal)
+    turned = a @ Q.T
+    # atan2 of sine and cosine: exact for the tiny angles that matter (arccos is not).
+    sines = np.linalg.norm(np.cross(turned, b), axis=1)
+    errors = np.arctan2(sines, np.sum(turned * b, axis=1)) * float(focal)
     return float(np.median(errors)), errors
 
 
@@ -137,12 +140,22 @@ def image_pixels(height: int, width: int, stride: int = 1) -> np.ndarray:
 
 
 def align_poses(c2w_learned, c2w_reference) -> Similarity:
-    """The similarity taking learned camera centres onto the reference ones (robust)."""
-    similarity, _ = robust_umeyama(
-        np.asarray(c2w_learned, dtype=np.float64)[:, :3, 3],
-        np.asarray(c2w_reference, dtype=np.float64)[:, :3, 3],
-    )
-    return similarity
+    """The similarity taking the learned cameras onto the reference ones.
+
+    Its rotation is the average of the cameras' relative orientations (the rotation
+    nearest to ``sum_i R_ref,i R_learned,i^T``), its scale and translation the least-squares
+    fit of the centres under that rotation. Orientations fix the rotation far better than
+    centres do when the cameras stand close together or in a plane (forward-facing
+    captures, where a centre-only fit turns by degrees on centimetres of noise).
+    """
+    learned = np.asarray(c2w_learned, dtype=np.float64)
+    reference = np.asarray(c2w_reference, dtype=np.float64)
+    Q = project_to_rotation(np.einsum("nij,nkj->ik", reference[:, :3, :3], learned[:, :3, :3]))
+    source, target = learned[:, :3, 3], reference[:, :3, 3]
+    a, b = source - source.mean(0), target - target.mean(0)
+    variance = float(np.sum(a * a))
+    scale = float(np.sum((a @ Q.T) * b) / variance) if variance > 1e-18 else 1.0
+    return Similarity(scale, Q, target.mean(0) - scale * Q @ source.mean(0))
 
 
 def map_poses(similarity: Similarity, c2w) -> np.ndarray:
@@ -164,8 +177,7 @@ def pose_errors(c2w_learned, c2w_reference) -> dict:
     similarity = align_poses(c2w_learned, reference)
     aligned = map_poses(similarity, c2w_learned)
     relative = np.einsum("nji,njk->nik", reference[:, :3, :3], aligned[:, :3, :3])
-    cosines = np.clip((np.trace(relative, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-    rotation = np.degrees(np.arccos(cosines))
+    rotation = np.degrees(Rotation.from_matrix(relative).magnitude())
     centres = reference[:, :3, 3]
     spread = float(np.sqrt(np.mean(np.sum((centres - centres.mean(0)) ** 2, axis=1))))
     centre = np.linalg.norm(aligned[:, :3, 3] - centres, axis=1) / max(spread, 1e-12)

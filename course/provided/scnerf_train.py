@@ -448,7 +448,14 @@ def train(options: SCTrainOptions) -> dict:
                     .numpy()
                 )
                 d = _prd_values(prd_module, camera, matches, pick)
-                keep = torch.isfinite(d) & (d < threshold)
+                finite = torch.isfinite(d)
+                # Trust a pair when its distance is under the threshold: the fixed cap
+                # (wrong matches), tightened to 3 times the batch's median once the camera
+                # explains most pairs (never under 1 px, the matching noise's scale).
+                limit = threshold
+                if bool(finite.any()):
+                    limit = min(threshold, max(1.0, 3.0 * float(d[finite].detach().median())))
+                keep = finite & (d < limit)
                 prd_used = int(keep.sum())
                 if prd_used:
                     loss = loss + options.prd_weight * d[keep].mean()
@@ -610,7 +617,10 @@ def run(args) -> int:
     if not Path(args.data).is_dir():
         raise ValueError(f"{args.data}: dataset folder does not exist")
     stages = tuple(s for s in args.stages.split(",") if s and s != "none")
-    schedule = tuple(float(s) for s in args.schedule.split(","))
+    try:
+        schedule = tuple(float(s) for s in args.schedule.split(","))
+    except ValueError:
+        raise ValueError(f"--schedule needs three fractions, got {args.schedule!r}") from None
     options = SCTrainOptions(
         data=Path(args.data), out=Path(args.out), init=args.init, stages=stages,
         schedule=schedule, preset=args.preset, max_minutes=args.max_minutes,
