@@ -94,7 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
             "data_synthetic/: OUT/building/ with its images 1.png ... 5.png, calibration.txt, "
             "matching1.txt ... matching4.txt and ground_truth.json, and OUT/nerf_scene/ (the "
             "Blender-format NeRF scene: transforms_{train,val,test}.json, RGBA images, the "
-            "test views' true depth). The data are the same "
+            "test views' true depth), OUT/scnerf_forward/ and OUT/scnerf_object/ (the "
+            "self-calibration scenes, rendered through a distorted camera, with "
+            "ground_truth.json) and OUT/building_nerf/ (the building in 30 lightly distorted "
+            "views). The data are the same "
             "whichever implementation is chosen (no exercise code runs)"
             + (": there is no --solutions" if REFERENCE else "")
             + ". The generators' seeds are fixed."
