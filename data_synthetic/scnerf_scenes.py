@@ -108,7 +108,7 @@ Public API
 ``write_scnerf_forward(out_dir, size=(128, 96), samples=4, seed=FORWARD_SEED) -> Path``
 ``write_scnerf_object(out_dir, size=(128, 96), samples=4, seed=OBJECT_SEED) -> Path``
 ``write_building_nerf(out_dir) -> Path``               the building in the SfM format
-``true_intrinsics(width, height) -> (K (3, 3), (k1, k2))``
+``true_intrinsics(width, height, camera=None) -> (K (3, 3), (k1, k2))``
 ``pixel_rays(K, k, c2w, uv) -> (origins (N, 3), directions (N, 3))``
 ``project_points(K, k, c2w, X) -> (uv (N, 2), z_depth (N,))``
 ``forward_scene(seed)``, ``object_scene(seed)``, ``load_scene(folder) -> Scene``
@@ -213,17 +213,34 @@ BUILDING_NERF = {
 # ----------------------------------------------------------------------------- the camera
 
 
-def true_intrinsics(width: int, height: int) -> tuple[np.ndarray, tuple[float, float]]:
-    """The true ``K`` (3, 3) in the i + 0.5 frame and ``(k1, k2)`` of a W x H dataset."""
+# The keys of a ``camera`` override (see ``true_intrinsics``), in units of a 128-wide image.
+CAMERA_KEYS = ("fx_128", "fy_128", "cx_offset_128", "cy_offset_128", "k1", "k2")
+
+
+def true_intrinsics(
+    width: int, height: int, camera: dict | None = None
+) -> tuple[np.ndarray, tuple[float, float]]:
+    """The true ``K`` (3, 3) in the i + 0.5 frame and ``(k1, k2)`` of a W x H dataset.
+
+    ``camera`` overrides any of ``CAMERA_KEYS`` (another lens for the same scene: the
+    benchmark's unseen scenes).
+    """
+    defaults = dict(
+        zip(CAMERA_KEYS, (FX_128, FY_128, CX_OFFSET_128, CY_OFFSET_128, *DISTORTION), strict=True)
+    )
+    unknown = set(camera or {}) - set(CAMERA_KEYS)
+    if unknown:
+        raise ValueError(f"unknown camera key(s) {sorted(unknown)}; use {CAMERA_KEYS}")
+    c = {**defaults, **(camera or {})}
     s = width / 128.0
     K = np.array(
         [
-            [FX_128 * s, 0.0, 0.5 * width + CX_OFFSET_128 * s],
-            [0.0, FY_128 * s, 0.5 * height + CY_OFFSET_128 * s],
+            [c["fx_128"] * s, 0.0, 0.5 * width + c["cx_offset_128"] * s],
+            [0.0, c["fy_128"] * s, 0.5 * height + c["cy_offset_128"] * s],
             [0.0, 0.0, 1.0],
         ]
     )
-    return K, DISTORTION
+    return K, (float(c["k1"]), float(c["k2"]))
 
 
 def _check_camera(K, k, c2w) -> tuple[np.ndarray, tuple[float, float], np.ndarray]:
@@ -911,7 +928,9 @@ def _matrix(c2w: np.ndarray) -> list:
     return [[float(v) for v in row] for row in c2w]
 
 
-def _write(folder, scene: Scene, cameras: dict, distances: dict, size, samples, extra) -> Path:
+def _write(
+    folder, scene: Scene, cameras: dict, distances: dict, size, samples, extra, camera=None
+) -> Path:
     import imageio.v3 as iio
 
     width, height = _size(size)
@@ -920,7 +939,7 @@ def _write(folder, scene: Scene, cameras: dict, distances: dict, size, samples, 
     samples = int(samples)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    K, k = true_intrinsics(width, height)
+    K, k = true_intrinsics(width, height, camera)
     K0 = np.array(
         [
             [round(K[0, 0] * (1 + FOCAL_ERROR), 9), 0.0, 0.5 * width],
@@ -989,12 +1008,13 @@ def _write(folder, scene: Scene, cameras: dict, distances: dict, size, samples, 
 
 
 def write_scnerf_forward(
-    out_dir, size=DEFAULT_SIZE, samples: int = 4, seed: int = FORWARD_SEED
+    out_dir, size=DEFAULT_SIZE, samples: int = 4, seed: int = FORWARD_SEED, camera=None
 ) -> Path:
     """Render the forward-facing dataset into ``out_dir``; returns ``out_dir``.
 
     ``size`` is ``(W, H)`` (or ``W``, with ``H = 3 W / 4``), at least 32 x 24;
-    ``samples`` the sub-pixel rays per side.
+    ``samples`` the sub-pixel rays per side; ``camera`` another true camera
+    (``true_intrinsics``).
     """
     cameras = forward_cameras(seed)
     distances = {s: np.full(len(c), FORWARD_DISTANCE) for s, c in cameras.items()}
@@ -1004,16 +1024,17 @@ def write_scnerf_forward(
         "test_grid_positions": list(FORWARD_TEST),
         "scene_distance": FORWARD_DISTANCE,
     }
-    return _write(out_dir, forward_scene(seed), cameras, distances, size, samples, extra)
+    return _write(out_dir, forward_scene(seed), cameras, distances, size, samples, extra, camera)
 
 
 def write_scnerf_object(
-    out_dir, size=DEFAULT_SIZE, samples: int = 4, seed: int = OBJECT_SEED
+    out_dir, size=DEFAULT_SIZE, samples: int = 4, seed: int = OBJECT_SEED, camera=None
 ) -> Path:
     """Render the object-centric dataset into ``out_dir``; returns ``out_dir``.
 
     ``size`` is ``(W, H)`` (or ``W``, with ``H = 3 W / 4``), at least 32 x 24;
-    ``samples`` the sub-pixel rays per side.
+    ``samples`` the sub-pixel rays per side; ``camera`` another true camera
+    (``true_intrinsics``).
     """
     cameras = object_cameras(seed)
     target = np.asarray(OBJECT_TARGET)
@@ -1027,7 +1048,7 @@ def write_scnerf_object(
         "ring_views": OBJECT_RING_VIEWS,
         "test_ring_indices": [list(t) for t in OBJECT_TEST],
     }
-    return _write(out_dir, object_scene(seed), cameras, distances, size, samples, extra)
+    return _write(out_dir, object_scene(seed), cameras, distances, size, samples, extra, camera)
 
 
 def write_building_nerf(out_dir, **overrides) -> Path:
