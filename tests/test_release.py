@@ -119,6 +119,7 @@ def test_the_release_holds_no_solution_text(release):
         for pattern in (
             "course/sfm/*.py",
             "course/nerf/*.py",
+            "course/scnerf/*.py",
             "course/provided/*.py",
             "course/*.py",
             "data_synthetic/*.py",
