@@ -180,9 +180,9 @@ def _scnerf_commands(commands) -> None:
     )
     train.add_argument(
         "--schedule",
-        default="0.1,0.3,0.5",
+        default="0.1,0.15,0.2",
         help="when camera, distortion and prd start, as fractions of the budget "
-        "(default 0.1,0.3,0.5)",
+        "(default 0.1,0.15,0.2)",
     )
     train.add_argument(
         "--preset", choices=("tiny", "cpu", "paper"), default="cpu", help="the NeRF preset"

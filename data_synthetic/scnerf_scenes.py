@@ -521,12 +521,18 @@ def _build(name, seed, primitives, light, ambient, near_far, up) -> Scene:
     )
 
 
+# The leaves' radii are scaled up from the values below by these factors: the smallest
+# leaves then span about 2 pixels at 128 x 96 instead of well under one, detail a NeRF on a
+# laptop can fit in minutes (and SIFT still finds hundreds of keypoints a view).
+LEAF_MIN_SCALE, LEAF_MAX_SCALE = 3.0, 2.0
+
+
 def _leaves_spec(ppm, hue, r_min, r_max, saturation=(0.3, 0.8), off_hue=0.1) -> dict:
     return {
         "kind": "leaves",
         "ppm": ppm,
         "hue": hue,
-        "radii": [r_min, r_max],
+        "radii": [r_min * LEAF_MIN_SCALE, r_max * LEAF_MAX_SCALE],
         "saturation": list(saturation),
         "off_hue": off_hue,
     }

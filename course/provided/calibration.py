@@ -23,7 +23,7 @@ against it:
 Public API
 ----------
 ``GroundTruth`` (dataclass): ``K`` (3, 3), ``distortion`` (2,), ``height``, ``width``,
-    ``c2w`` {file stem or path: (4, 4)}; ``poses(names)``.
+    ``c2w`` {``frame_key``: (4, 4)}; ``poses(file_paths)``.
 ``load_ground_truth(folder) -> GroundTruth | None``
 ``true_directions(K, k, pixels) -> (M, 3)`` camera-frame rays of the true camera.
 ``pixel_ray_error(directions, true_directions, focal) -> (median px, per-pixel px)``
@@ -60,13 +60,22 @@ class GroundTruth:
     c2w: dict[str, np.ndarray]
 
     def poses(self, file_paths) -> np.ndarray:
-        """The true c2w (N, 4, 4) of the images ``file_paths`` (matched by file stem)."""
-        missing = [str(p) for p in file_paths if Path(p).stem not in self.c2w]
+        """The true c2w (N, 4, 4) of the images ``file_paths`` (matched by ``frame_key``)."""
+        missing = [str(p) for p in file_paths if frame_key(p) not in self.c2w]
         if missing:
             raise GroundTruthError(
                 f"{GROUND_TRUTH} has no frame for {len(missing)} image(s), e.g. {missing[0]}"
             )
-        return np.stack([self.c2w[Path(p).stem] for p in file_paths])
+        return np.stack([self.c2w[frame_key(p)] for p in file_paths])
+
+
+def frame_key(file_path) -> str:
+    """An image's name for matching frames: its folder and stem (``train/r_0``).
+
+    The stem alone is not enough: the Blender layout has ``train/r_0`` and ``test/r_0``.
+    """
+    parts = Path(str(file_path)).with_suffix("").parts
+    return "/".join(part for part in parts[-2:] if part != ".")
 
 
 def load_ground_truth(folder) -> GroundTruth | None:
@@ -88,7 +97,7 @@ def load_ground_truth(folder) -> GroundTruth | None:
             matrix = np.array(frame["transform_matrix"], dtype=np.float64)
             if matrix.shape != (4, 4):
                 raise ValueError(f"transform_matrix of {frame.get('file_path')} is not 4x4")
-            frames[Path(str(frame["file_path"])).stem] = matrix
+            frames[frame_key(frame["file_path"])] = matrix
     except (KeyError, TypeError, ValueError, json.JSONDecodeError) as error:
         raise GroundTruthError(f"{path}: not a self-calibration ground truth: {error}") from None
     if not all(map(math.isfinite, (fx, fy, cx, cy))):

@@ -26,7 +26,7 @@ plus the projected ray distance on correspondences and the curriculum (module 13
    have ``requires_grad`` off, so they neither move nor cost a gradient.
 4. **The curriculum** counts progress in thousandths of the budget (of the steps, or of
    the time with ``--max-minutes``): ``Curriculum({"nerf": 0, "camera": 1000 * s[0],
-   ...})`` with the fractions ``schedule`` (default 0.1, 0.3, 0.5) for the stages
+   ...})`` with the fractions ``schedule`` (default 0.1, 0.15, 0.2) for the stages
    ``camera``, ``distortion``, ``prd`` that ``--stages`` keeps (default all three;
    ``--stages none`` is NeRF on a frozen camera).
 5. **Evaluation**: the learned training poses are aligned to the reference ones (the
@@ -89,20 +89,25 @@ from .occupancy import OccupancyGrid
 
 CHECKPOINT = "checkpoint.pt"
 STAGE_CHOICES = ("camera", "distortion", "prd")
-DEFAULT_SCHEDULE = (0.1, 0.3, 0.5)
+DEFAULT_SCHEDULE = (0.1, 0.15, 0.2)
 # Adam's step sizes per camera group at the start (decayed tenfold by the end). Adam moves
 # each parameter by about its learning rate per step, so these are in the parameters'
 # units: intrinsics in units of the focal length (scaled by it below), the 6D rotation in
 # radians, translations in units of the scene cube's half-size (scaled below), the
 # distortion coefficients as they are, and the offsets in camera-frame units.
 CAMERA_LR = {
-    "intrinsics": 2e-4,
-    "extrinsics_rotation": 2e-4,
-    "extrinsics_translation": 1e-4,
-    "distortion": 2e-4,
-    "ray_offsets": 1e-5,
+    "intrinsics": 1e-3,
+    "extrinsics_rotation": 1e-3,
+    "extrinsics_translation": 5e-4,
+    "distortion": 1e-3,
+    "ray_offsets": 2e-6,
 }
-PRD_BATCH = 512
+# The NeRF preset's fields changed for this trainer: fewer samples and rays a step, so a
+# laptop takes about twice the steps in the same time (measured on scnerf_forward: 18.4 dB
+# after 2 minutes against 16.9 with the cpu preset as it is).
+PRESET_CHANGES = {"cpu": {"n_coarse": 32, "n_fine": 16, "batch_rays": 512}}
+PRD_BATCH = 1024
+PRD_EXTRA_STEPS = 3  # camera-only steps on the distance after each joint step
 MAX_PROBES = 1 << 16
 
 
@@ -124,7 +129,7 @@ class SCTrainOptions:
     eval_views: int | None = None
     curve_every_s: float = 15.0
     checkpoint_every_s: float = 60.0
-    prd_weight: float = 1e-3
+    prd_weight: float = 0.05
     prd_threshold_px: float | None = None  # default: 3% of the image diagonal
     grid_size: int = 10
     matching: dict = field(default_factory=dict)  # correspondence options
@@ -132,6 +137,24 @@ class SCTrainOptions:
 
 
 # --- data -------------------------------------------------------------------------------
+
+
+@dataclass
+class SceneFrame:
+    """The NeRF's own coordinates: the scene cube mapped onto [-1, 1]^3.
+
+    The positional encoding's frequencies (``2^k pi x``) suit a scene of about unit size, as
+    the Blender scenes are; a forward-facing scene 9 units deep would get no low
+    frequency at all. Rays are mapped by ``o -> (o - centre) / scale``, ``d -> d / scale``,
+    so a sample's t (the depth, hence near and far) is unchanged.
+    """
+
+    centre: torch.Tensor
+    scale: float
+
+    def __call__(self, rays_o: torch.Tensor, rays_d: torch.Tensor):
+        centre = self.centre.to(rays_o)
+        return (rays_o - centre) / self.scale, rays_d / self.scale
 
 
 def _frames(folder: Path, split: str) -> list[str]:
@@ -258,6 +281,26 @@ def _prd_values(prd_module, camera, matches, index=None) -> torch.Tensor:
     )
 
 
+def _prd_loss(prd_module, camera, matches, threshold: float, generator):
+    """The mean projected ray distance of a batch of trusted correspondences, and their count.
+
+    A pair is trusted when its distance is defined (both t > 0) and under the threshold:
+    the fixed cap (wrong matches), tightened to 3 times the batch's median once the camera
+    explains most pairs (never under 1 px, the matching noise's scale).
+    """
+    device = camera.K0.device
+    count = min(PRD_BATCH, len(matches))
+    pick = torch.randint(len(matches), (count,), generator=generator, device=device).cpu().numpy()
+    d = _prd_values(prd_module, camera, matches, pick)
+    finite = torch.isfinite(d)
+    if not bool(finite.any()):
+        return None, 0
+    limit = min(threshold, max(1.0, 3.0 * float(d[finite].detach().median())))
+    keep = finite & (d < limit)
+    used = int(keep.sum())
+    return (d[keep].mean() if used else None), used
+
+
 # --- training -----------------------------------------------------------------------------
 
 
@@ -278,7 +321,9 @@ def train(options: SCTrainOptions) -> dict:
         raise ValueError(f"--max-minutes must be positive, got {options.max_minutes:g}")
     if len(options.schedule) != 3 or not all(0 <= s < 1 for s in options.schedule):
         raise ValueError(f"--schedule needs three fractions in [0, 1), got {options.schedule}")
-    preset = PRESETS[options.preset].replace(**options.overrides)
+    preset = PRESETS[options.preset].replace(
+        **{**PRESET_CHANGES.get(options.preset, {}), **options.overrides}
+    )
     if options.iterations is not None:
         preset = preset.replace(iterations=int(options.iterations))
     data_dir, out = Path(options.data), Path(options.out)
@@ -310,10 +355,11 @@ def train(options: SCTrainOptions) -> dict:
     centre, half_size = scene_cube(torch.as_tensor(c2w0, dtype=torch.float32), train_data.far)
     if options.init == "self":
         centre = torch.tensor([0.0, 0.0, -0.5 * (train_data.near + train_data.far)])
+    frame = SceneFrame(centre, half_size)
     cam_optimizer = camera_optimizer(camera, float(K0[0, 0]), half_size)
     grid = None
     if preset.occupancy_grid:
-        grid = OccupancyGrid(centre, half_size, preset.grid_resolution, device=device)
+        grid = OccupancyGrid(torch.zeros(3), 1.0, preset.grid_resolution, device=device)
         grid.use_density = False
 
     out.mkdir(parents=True, exist_ok=True)
@@ -362,6 +408,7 @@ def train(options: SCTrainOptions) -> dict:
             "camera_shape": [height, width, n_train, options.grid_size],
             "optimizer": optimizer.state_dict(),
             "camera_optimizer": cam_optimizer.state_dict(),
+            "scene_frame": {"centre": frame.centre.tolist(), "scale": frame.scale},
             "grid": grid.state_dict() if grid is not None else None,
             "step": step,
             "seconds": elapsed,
@@ -380,10 +427,14 @@ def train(options: SCTrainOptions) -> dict:
     probe_gen = torch.Generator().manual_seed(options.seed + 7)
     probe_matches = torch.randperm(len(matches), generator=probe_gen)[:2000].numpy()
 
+    recent: list[float] = []
+
     def record_curve() -> None:
         if not _all_finite((coarse, fine, camera)):
             raise TrainingError(f"training diverged at step {step}: parameters are not finite")
         point = {"seconds": elapsed, "step": step, "stage": curriculum.stage(tick())}
+        if recent:
+            point["train_psnr_recent"] = float(np.mean(recent))
         if len(matches):
             with torch.no_grad():
                 d = _prd_values(prd_module, camera, matches, probe_matches)
@@ -405,7 +456,6 @@ def train(options: SCTrainOptions) -> dict:
         dynamic_ncols=True,
     )
     last_curve, last_checkpoint = elapsed, elapsed
-    recent = []
     n_pixels = height * width
     try:
         while (elapsed < budget_s) if budget_s is not None else (step < total_steps):
@@ -425,7 +475,7 @@ def train(options: SCTrainOptions) -> dict:
             rows, columns = pixel // width, pixel % width
             pixels = torch.stack([columns, rows], dim=-1).float() + 0.5
             target = images[image_idx, rows, columns]
-            rays_o, rays_d = camera(image_idx, pixels)
+            rays_o, rays_d = frame(*camera(image_idx, pixels))
             out_rays = model_module.render_rays(
                 fields[0], fields[1], rays_o, rays_d, train_data.near, train_data.far,
                 preset.n_coarse, preset.n_fine, perturb=True, white_background=True,
@@ -437,28 +487,9 @@ def train(options: SCTrainOptions) -> dict:
             loss = loss_rgb + (mse_final if out_rays.get("fine") is not None else 0.0)
             prd_used = 0
             if "prd" in groups and len(matches):
-                pick = (
-                    torch.randint(
-                        len(matches),
-                        (min(PRD_BATCH, len(matches)),),
-                        generator=generator,
-                        device=device,
-                    )
-                    .cpu()
-                    .numpy()
-                )
-                d = _prd_values(prd_module, camera, matches, pick)
-                finite = torch.isfinite(d)
-                # Trust a pair when its distance is under the threshold: the fixed cap
-                # (wrong matches), tightened to 3 times the batch's median once the camera
-                # explains most pairs (never under 1 px, the matching noise's scale).
-                limit = threshold
-                if bool(finite.any()):
-                    limit = min(threshold, max(1.0, 3.0 * float(d[finite].detach().median())))
-                keep = finite & (d < limit)
-                prd_used = int(keep.sum())
+                prd_loss, prd_used = _prd_loss(prd_module, camera, matches, threshold, generator)
                 if prd_used:
-                    loss = loss + options.prd_weight * d[keep].mean()
+                    loss = loss + options.prd_weight * prd_loss
             if not bool(torch.isfinite(loss)):
                 raise TrainingError(f"training diverged at step {step}: the loss is not finite")
             optimizer.zero_grad(set_to_none=True)
@@ -467,6 +498,15 @@ def train(options: SCTrainOptions) -> dict:
             optimizer.step()
             if len(groups) > 1:
                 cam_optimizer.step()
+            if "prd" in groups and len(matches):
+                # The distance is cheap next to a NeRF step: the camera takes a few more
+                # steps on it alone (a bundle adjustment running beside the NeRF).
+                for _ in range(PRD_EXTRA_STEPS):
+                    prd_loss, used = _prd_loss(prd_module, camera, matches, threshold, generator)
+                    if used:
+                        cam_optimizer.zero_grad(set_to_none=True)
+                        (options.prd_weight * prd_loss).backward()
+                        cam_optimizer.step()
             step += 1
             if grid is not None and step % 16 == 0:
                 grid.use_density = progress() >= preset.grid_warmup
@@ -529,7 +569,7 @@ def train(options: SCTrainOptions) -> dict:
     write_camera_json(out / "camera.json", camera, data_dir, learned, test_c2w, train_data)
     if options.evaluate:
         test_camera = _test_camera(camera_module, camera, test_c2w)
-        rays_o, rays_d = _image_rays(test_camera, len(test_data), height, width, device)
+        rays_o, rays_d = frame(*_image_rays(test_camera, len(test_data), height, width, device))
         views = Views(
             rays_o=rays_o, rays_d=rays_d, rgb=test_data.images.to(device),
             alphas=test_data.alphas, c2w=torch.as_tensor(test_c2w, dtype=torch.float32),
@@ -543,14 +583,14 @@ def train(options: SCTrainOptions) -> dict:
         )  # fmt: skip
         metrics.update(renders)
         metrics.update(
-            _train_scores(model_module, camera, fields, images, train_data, preset, options)
+            _train_scores(model_module, camera, frame, fields, images, train_data, preset, options)
         )
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
 
 
 @torch.no_grad()
-def _train_scores(model_module, camera, fields, images, data, preset, options) -> dict:
+def _train_scores(model_module, camera, frame, fields, images, data, preset, options) -> dict:
     """PSNR and SSIM of (up to 8 evenly spaced) training views under the learned camera."""
     for module in fields:
         if module is not None:
@@ -561,7 +601,7 @@ def _train_scores(model_module, camera, fields, images, data, preset, options) -
                              device=images.device)  # fmt: skip
     psnrs, ssims = [], []
     for k in index.tolist():
-        o, d = camera(k, pixels)
+        o, d = frame(*camera(k, pixels))
         shape = (data.height, data.width, 3)
         image = render_image(model_module, *fields, o.reshape(shape), d.reshape(shape),
                              data.near, data.far, preset)["rgb"]  # fmt: skip
