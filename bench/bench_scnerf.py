@@ -1,0 +1,320 @@
+"""The self-calibrating NeRF against ground truth: the paper's ablation and the calibration.
+
+Usage::
+
+    python bench/bench_scnerf.py                    # everything, 5 minutes a run
+    python bench/bench_scnerf.py --minutes 10 --only ablation
+    python bench/bench_scnerf.py --only object,unseen,self,bound
+
+Every run is ``course scnerf train`` with the reference (``course/provided/scnerf_train``)
+on this machine's CPU, for the same time budget, each in its own process one after the
+other, so rows compare at equal cost. Tables (Markdown) are printed and saved to
+``--out`` (``bench/results/scnerf.md`` and ``.json``):
+
+1. **ablation** (the paper's Table 5) on ``scnerf_forward`` from the COLMAP-like start:
+   NeRF with the camera frozen; + intrinsics and extrinsics; + distortion and ray
+   offsets; + the projected ray distance. PSNR / SSIM on training and held-out views,
+   the projected ray distance (median over the matches), the pixel-ray error, focal and
+   principal point errors, k1, k2, rotation and camera-centre errors.
+2. **object**: the full model on ``scnerf_object``, printed beside its start and beside
+   the **bound**: what a bundle adjustment over the whole camera reaches on exact
+   correspondences with the measured matching noise (``course.provided.calibration_bound``).
+3. **unseen**: the same trainer, untouched, on object-centric scenes it was never tuned on
+   (another focal length, principal point, k1 and image size), with their bounds.
+4. **self**: the forward-facing scene from the paper's self-calibration start
+   (``--init self``) beside the COLMAP-like start.
+5. **chain**: photos to SfM to NeRF on ``building_nerf``: ``course sfm --from-images``,
+   then the camera frozen at SfM's against self-calibrated, with the camera's errors
+   against the truth at each step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+ABLATION = [
+    ("NeRF (camera frozen)", ()),
+    ("+ intrinsics, extrinsics", ("camera",)),
+    ("+ distortion, ray offsets", ("camera", "distortion")),
+    ("+ projected ray distance", ("camera", "distortion", "prd")),
+]
+# Object-centric scenes the trainer was not tuned on: other lenses, other sizes.
+UNSEEN = [
+    ("160x120, f -12%, k1 0.12", (160, 120), {"fx_128": 98.0, "fy_128": 98.5,
+                                              "cx_offset_128": -4.0, "cy_offset_128": 3.0,
+                                              "k1": 0.12, "k2": 0.0}),
+    ("96x72, f +15%, k1 0.05", (96, 72), {"fx_128": 129.0, "fy_128": 128.0,
+                                          "cx_offset_128": 2.0, "cy_offset_128": 2.0,
+                                          "k1": 0.05, "k2": 0.02}),
+]  # fmt: skip
+
+
+def _run(data: str, out: str, minutes: float, stages, init: str, seed: int) -> dict:
+    from course import impl
+
+    impl.use_solutions()
+    from course.provided.scnerf_train import SCTrainOptions, train
+
+    options = SCTrainOptions(
+        data=Path(data), out=Path(out), stages=tuple(stages), init=init,
+        max_minutes=minutes, seed=seed, progress=False,
+    )  # fmt: skip
+    return train(options)
+
+
+def run_isolated(data, out, minutes, stages=("camera", "distortion", "prd"), init="given",
+                 seed=0) -> dict:  # fmt: skip
+    """One training in a fresh process (no state, caches or threads carried over)."""
+    started = time.perf_counter()
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        metrics = pool.apply(_run, (str(data), str(out), minutes, stages, init, seed))
+    metrics["wall_s"] = time.perf_counter() - started
+    return metrics
+
+
+def _course(argv: list[str]) -> int:
+    import subprocess
+
+    return subprocess.call([sys.executable, "-m", "course", *argv], cwd=ROOT)
+
+
+def matching_noise(folder: Path, out: Path) -> float:
+    """The SIFT matches' noise sigma per coordinate (px), under the true camera.
+
+    The median projected ray distance of the trainer's own correspondences under the true
+    camera, over 1.18 (the median of a 2D Gaussian error's length is 1.18 sigma).
+    """
+    import torch
+
+    from course.provided.blender import load_blender
+    from course.provided.calibration import load_ground_truth
+    from course.provided.correspondences import load_or_find
+    from solutions.scnerf.camera import SelfCalibratingCamera
+    from solutions.scnerf.prd import projected_ray_distance
+
+    data = load_blender(folder, "train")
+    truth = load_ground_truth(folder)
+    found = load_or_find(out / "correspondences.npz", data.images.numpy(), data.c2w.numpy())
+    camera = SelfCalibratingCamera(
+        data.height, data.width, torch.tensor(truth.K, dtype=torch.float32),
+        torch.tensor(truth.poses(data.file_paths), dtype=torch.float32), tuple(truth.distortion),
+    ).double()  # fmt: skip
+    with torch.no_grad():
+        d = projected_ray_distance(
+            camera, torch.as_tensor(found.idx_a), torch.as_tensor(found.idx_b),
+            torch.as_tensor(found.p_a), torch.as_tensor(found.p_b),
+        )  # fmt: skip
+    return float(torch.nanmedian(d)) / 1.18
+
+
+def bound(folder: Path, noise_px: float) -> dict:
+    """The bundle adjustment's camera from the start of ``transforms_train.json``."""
+    from course.provided.blender import load_blender
+    from course.provided.calibration_bound import bundle_bound
+    from data_synthetic.scnerf_scenes import exact_correspondences, true_camera
+
+    truth = true_camera(folder)
+    exact = exact_correspondences(folder, n_points=300, seed=0)
+    start = load_blender(folder, "train")
+    problem = {
+        "K": truth["K"], "k": np.asarray(truth["k"]), "c2w": truth["c2w_train"],
+        "height": truth["height"], "width": truth["width"], "X": exact["X"],
+        "uv": np.nan_to_num(exact["uv"]), "visible": exact["visible"],
+    }  # fmt: skip
+    initial = {
+        "K": start.K.double().numpy(),
+        "k": np.asarray(start.distortion, dtype=float),
+        "c2w": start.c2w.double().numpy(),
+    }
+    return bundle_bound(problem, initial, noise_px)
+
+
+# --- tables -----------------------------------------------------------------------------
+
+
+def _f(value, fmt):
+    return "" if value is None else format(value, fmt)
+
+
+CAMERA_COLUMNS = [
+    ("pixel rays (px)", "pixel_ray_error_px", ".2f", 1),
+    ("focal (%)", "focal_error_x", "+.2f", 100),
+    ("principal pt (px)", "principal_point_error_px", ".2f", 1),
+    ("k1", "k1", ".4f", 1),
+    ("k2", "k2", ".4f", 1),
+    ("rotation (deg)", "rotation_deg_median", ".3f", 1),
+    ("centre (% spread)", "centre_error_median", ".2f", 100),
+]
+
+
+def camera_cells(camera: dict | None) -> list[str]:
+    if not camera:
+        return [""] * len(CAMERA_COLUMNS)
+    return [_f(camera.get(key) * scale if camera.get(key) is not None else None, fmt)
+            for _, key, fmt, scale in CAMERA_COLUMNS]  # fmt: skip
+
+
+def table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def training_row(name: str, m: dict) -> list[str]:
+    return [
+        name,
+        _f(m.get("train_psnr"), ".2f"),
+        _f(m.get("train_ssim"), ".3f"),
+        _f(m.get("test_psnr"), ".2f"),
+        _f(m.get("test_ssim"), ".3f"),
+        _f(m.get("prd_px_median"), ".3f"),
+        *camera_cells(m.get("camera")),
+        str(m.get("iterations", "")),
+    ]
+
+
+TRAINING_HEADER = ["row", "train PSNR", "train SSIM", "test PSNR", "test SSIM", "PRD (px)",
+                   *[c[0] for c in CAMERA_COLUMNS], "steps"]  # fmt: skip
+
+
+def calibration_rows(name: str, m: dict, bound_result: dict | None) -> list[list[str]]:
+    start = dict(m["curve"][0]) if m.get("curve") else {}
+    rows = [
+        [f"{name}: start", *camera_cells(start)],
+        [f"{name}: learned", *camera_cells(m.get("camera"))],
+    ]
+    if bound_result is not None:
+        rows.append([f"{name}: BA bound", *camera_cells(bound_result)])
+    return rows  # fmt: skip
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--minutes", type=float, default=5.0, help="training budget per run")
+    parser.add_argument("--only", default="ablation,object,unseen,self,bound,chain",
+                        help="comma-separated parts to run")  # fmt: skip
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    parts = set(args.only.split(","))
+    from data_synthetic import SCNERF_FORWARD_DIR, SCNERF_OBJECT_DIR
+    from data_synthetic.scnerf_scenes import write_scnerf_object
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    results: dict = {"minutes": args.minutes, "seed": args.seed}
+    report = [f"# Self-calibrating NeRF, {args.minutes:g} minutes a run (2-core CPU)\n"]
+    with tempfile.TemporaryDirectory() as scratch:
+        scratch = Path(scratch)
+        if "ablation" in parts:
+            rows = []
+            for name, stages in ABLATION:
+                print(f"ablation: {name} ...", flush=True)
+                m = run_isolated(SCNERF_FORWARD_DIR, scratch / f"ablation{len(rows)}",
+                                 args.minutes, stages, seed=args.seed)  # fmt: skip
+                results.setdefault("ablation", {})[name] = m
+                rows.append(training_row(name, m))
+            text = table(TRAINING_HEADER, rows)
+            report += ["## The paper's Table 5 on scnerf_forward (COLMAP-like start)\n", text, ""]
+            print(text, flush=True)
+        calibration = []
+        scenes = []
+        if "object" in parts:
+            scenes.append(("scnerf_object", SCNERF_OBJECT_DIR))
+        if "unseen" in parts:
+            for name, size, camera in UNSEEN:
+                folder = write_scnerf_object(scratch / name.split(",")[0], size=size,
+                                             camera=camera)  # fmt: skip
+                scenes.append((f"unseen {name}", folder))
+        for name, folder in scenes:
+            print(f"calibration: {name} ...", flush=True)
+            out = scratch / f"calibration{len(calibration)}"
+            m = run_isolated(folder, out, args.minutes, seed=args.seed)
+            b = None
+            if "bound" in parts:
+                noise = matching_noise(folder, out)
+                b = bound(folder, noise)
+                b["noise_px"] = noise
+            results.setdefault("calibration", {})[name] = {"training": m, "bound": b}
+            calibration += calibration_rows(name, m, b)
+            print(f"  test PSNR {m.get('test_psnr', float('nan')):.2f} dB", flush=True)
+        if calibration:
+            text = table(["", *[c[0] for c in CAMERA_COLUMNS]], calibration)
+            report += ["## Calibration against the truth and the bundle-adjustment bound\n",
+                       text, ""]  # fmt: skip
+            print(text, flush=True)
+        if "bound" in parts and "ablation" in parts:
+            out = scratch / "ablation3"
+            noise = matching_noise(SCNERF_FORWARD_DIR, out)
+            b = bound(SCNERF_FORWARD_DIR, noise)
+            results["forward_bound"] = b
+            text = table(["scnerf_forward", *[c[0] for c in CAMERA_COLUMNS]],
+                         [["BA bound", *camera_cells(b)]])  # fmt: skip
+            report += [f"Forward-facing bound (noise {noise:.2f} px):\n", text, ""]
+            print(text, flush=True)
+        if "chain" in parts:
+            from data_synthetic import BUILDING_NERF_DIR
+
+            sfm_out = scratch / "chain_sfm"
+            print("chain: course sfm --from-images ...", flush=True)
+            started = time.perf_counter()
+            code = _course(["sfm", str(BUILDING_NERF_DIR), "--out", str(sfm_out),
+                            "--from-images", "--solutions"])  # fmt: skip
+            sfm_s = time.perf_counter() - started
+            rows = []
+            if code == 0:
+                for name, stages in (ABLATION[0], ABLATION[-1]):
+                    print(f"chain: {name} ...", flush=True)
+                    m = run_isolated(sfm_out, scratch / f"chain{len(rows)}", args.minutes,
+                                     stages, seed=args.seed)  # fmt: skip
+                    results.setdefault("chain", {})[name] = m
+                    rows.append(training_row(name, m))
+                first = results["chain"][ABLATION[0][0]]
+                start = dict(first["curve"][0]) if first.get("curve") else {}
+                text = table(TRAINING_HEADER, rows)
+                text += "\n\n" + table(["camera", *[c[0] for c in CAMERA_COLUMNS]], [
+                    ["SfM (the start)", *camera_cells(start)],
+                    ["self-calibrated", *camera_cells(results["chain"][ABLATION[-1][0]].get(
+                        "camera"))],
+                ])  # fmt: skip
+            else:
+                text = f"course sfm failed (exit {code})"
+            report += [f"## Photos to SfM to NeRF: building_nerf (SfM {sfm_s:.0f} s)\n", text, ""]
+            print(text, flush=True)
+        if "self" in parts:
+            rows = []
+            for init in ("given", "self"):
+                if init == "given" and "ablation" in results:  # the ablation's last row
+                    m = results["ablation"][ABLATION[-1][0]]
+                else:
+                    print(f"start: {init} ...", flush=True)
+                    m = run_isolated(SCNERF_FORWARD_DIR, scratch / f"start_{init}",
+                                     args.minutes, init=init, seed=args.seed)  # fmt: skip
+                results.setdefault("start", {})[init] = m
+                rows.append(training_row(f"--init {init}", m))
+            text = table(TRAINING_HEADER, rows)
+            report += ["## From the paper's self-calibration start (scnerf_forward)\n", text, ""]
+            print(text, flush=True)
+    (args.out / "scnerf.md").write_text("\n".join(report) + "\n")
+    for part in results.values():
+        if isinstance(part, dict):
+            for row in part.values():
+                if isinstance(row, dict):
+                    row.pop("curve", None) if "training" not in row else None
+    (args.out / "scnerf.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
+    print(f"wrote {args.out / 'scnerf.md'} and {args.out / 'scnerf.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
