@@ -15,6 +15,9 @@ from .helpers import ROOT
 # of the budget itself set these variables themselves.
 os.environ.setdefault("COURSE_NERF_PRESET", "tiny")
 os.environ.setdefault("COURSE_NERF_MINUTES", "0.05")
+# The same for the self-calibrating NeRF of modules 12 and 13 (two runs).
+os.environ.setdefault("COURSE_SCNERF_PRESET", "tiny")
+os.environ.setdefault("COURSE_SCNERF_MINUTES", "0.05")
 
 
 @pytest.fixture
