@@ -27,7 +27,7 @@ from course.provided.calibration import (
     true_directions,
 )
 from course.provided.scnerf_train import SCTrainOptions, camera_frame_rays, train
-from data_synthetic.scnerf_scenes import write_scnerf_forward
+from data_synthetic.scnerf_scenes import write_scnerf_forward, write_scnerf_object
 from solutions.scnerf.camera import SelfCalibratingCamera
 from solutions.scnerf.prd import projected_ray_distance
 
@@ -115,14 +115,17 @@ def test_the_curriculum_decides_which_groups_move(dataset, tmp_path):
     assert all(moved)  # extrinsics trained
 
 
-def test_the_projected_ray_distance_pulls_the_camera(dataset, tmp_path):
+def test_the_projected_ray_distance_pulls_the_camera(tmp_path):
+    # The object-centric scene: there the focal length is observable (not forward-facing).
+    data = write_scnerf_object(tmp_path / "object", size=64, samples=1)
     metrics = _train(
-        dataset, tmp_path, iterations=120, schedule=(0.0, 0.9, 0.0), stages=("camera", "prd"),
-        evaluate=False,
+        data, tmp_path / "run", iterations=60, schedule=(0.0, 0.9, 0.0),
+        stages=("camera", "prd"), evaluate=False,
     )  # fmt: skip
     start, end = metrics["curve"][0], metrics["curve"][-1]
-    assert end["prd_px_median"] < 0.8 * start["prd_px_median"]
-    assert abs(end["focal_error_x"]) < abs(start["focal_error_x"])
+    assert end["prd_px_median"] < 0.6 * start["prd_px_median"]
+    assert abs(end["focal_error_x"]) < 0.7 * abs(start["focal_error_x"])
+    assert end["pixel_ray_error_px"] < 0.8 * start["pixel_ray_error_px"]
 
 
 def test_resume_continues_the_run(dataset, tmp_path):
