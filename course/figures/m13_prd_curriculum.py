@@ -56,7 +56,8 @@ def stage_steps(metrics: dict, budget_s: float) -> dict[str, float]:
 
 def curve_figure(runs: dict):
     """Pixel-ray error, focal error and median PRD against the steps (name -> (metrics,
-    budget in seconds)); the stages of the last run are marked."""
+    budget in seconds)); the stages of the last run are marked, and the steps shown are
+    its own (a run with the camera frozen is faster a step, and its errors flat)."""
     figure, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     rows = [
         ("pixel-ray error (px)", [("pixel_ray_error_px", 1.0, "")]),
@@ -78,17 +79,16 @@ def curve_figure(runs: dict):
     axes[0].set_yscale("log")
     axes[2].set_yscale("log")
     name, (metrics, budget_s) = list(runs.items())[-1]
-    starts = stage_steps(metrics, budget_s)
-    last = float(metrics["curve"][-1]["step"])
-    edges = sorted(starts.items(), key=lambda item: item[1]) + [("", last)]
-    for (stage, begin), (_, end) in zip(edges[:-1], edges[1:], strict=True):
+    last = max(float(metrics["curve"][-1]["step"]), 1.0)
+    axes[-1].set_xlim(-0.02 * last, 1.02 * last)
+    for stage, begin in stage_steps(metrics, budget_s).items():
         for ax in axes:
             ax.axvline(begin, color="tab:red", lw=0.8, ls=":")
-        axes[0].text(0.5 * (begin + end), 1.02, stage, transform=axes[0].get_xaxis_transform(),
-                     ha="center", va="bottom", color="tab:red", fontsize=9)  # fmt: skip
+        axes[0].text(begin, 0.97, f" {stage}", transform=axes[0].get_xaxis_transform(),
+                     rotation=90, ha="left", va="top", color="tab:red", fontsize=9)  # fmt: skip
     axes[0].legend(loc="lower left", fontsize=8)
     axes[1].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("training step")
+    axes[-1].set_xlabel(f"training step ({name} run)")
     figure.suptitle("The camera's errors during training, and the curriculum's stages", y=1.0)
     figure.tight_layout()
     return figure
@@ -129,12 +129,13 @@ def histogram_figure(distances: dict[str, np.ndarray]):
                 label=f"{name}: median {median:.2f} px ({len(d)} defined)")  # fmt: skip
         ax.axvline(median, color=color, lw=0.8, ls=":")
     ax.set_xscale("log")
+    ax.set_ylim(0, 1.35 * ax.get_ylim()[1])  # room for the legend
     ax.set_xlabel("projected ray distance (px)")
     ax.set_ylabel("correspondences")
     n = len(next(iter(distances.values())))
     ax.set_title(f"The projected ray distance of the trainer's {n} SIFT correspondences")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(loc="upper left", fontsize=9)
     return figure
 
 
@@ -167,7 +168,8 @@ def error_maps_figure(runs: dict, view: str):
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
-    figure.colorbar(shown, ax=list(axes), fraction=0.015, label="|render - truth| (mean of RGB)")
+    figure.colorbar(shown, ax=list(axes), fraction=0.012, pad=0.01,
+                    label="|render - truth| (mean of RGB)")  # fmt: skip
     return figure
 
 
