@@ -36,7 +36,7 @@ from data_synthetic import SCNERF_FORWARD_DIR
 from .. import impl
 from .nerf_model import _hash_files
 
-SCNERF_MINUTES = 1.5  # training time of each run (evaluation comes on top)
+SCNERF_MINUTES = 1.0  # training time of each run (evaluation comes on top)
 SCNERF_PRESET = "cpu"
 MINUTES_VARIABLE = "COURSE_SCNERF_MINUTES"
 PRESET_VARIABLE = "COURSE_SCNERF_PRESET"

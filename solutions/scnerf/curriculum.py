@@ -97,12 +97,8 @@ class Curriculum:
         # Hint: a stage that started at an earlier step is still on.
         # BEGIN SOLUTION
         step = _step(step)
-        return frozenset(
-            group
-            for stage, start in self.starts.items()
-            if start <= step
-            for group in STAGE_GROUPS[stage]
-        )
+        started = [stage for stage, start in self.starts.items() if start <= step]
+        return frozenset(g for stage in started for g in STAGE_GROUPS[stage])
         # END SOLUTION
 
     def trains(self, group: str, step: int) -> bool:

@@ -8,7 +8,7 @@ CURRICULUM = "scnerf/curriculum.py"
 
 _T_A = "    t_a = (b * e - c * d) / denominator\n"
 _T_B = "    t_b = (a * e - b * d) / denominator\n"
-_GROUPS_STARTED = "            if start <= step\n"
+_GROUPS_STARTED = "if start <= step]\n"
 _START_EXCLUSIVE = "a stage's start step exclusive (start < step): off by one"
 
 MUTANTS = [
@@ -80,7 +80,7 @@ MUTANTS = [
         file=CURRICULUM,
         function="groups",
         find=_GROUPS_STARTED,
-        replace="            if stage == self.stage(step)\n",
+        replace="if stage == self.stage(step)]\n",
         phrase="earlier stages stay on",
         mistake="only the latest stage's groups train",
     ),
@@ -90,7 +90,7 @@ MUTANTS = [
         file=CURRICULUM,
         function="groups",
         find=_GROUPS_STARTED,
-        replace="            if start < step\n",
+        replace="if start < step]\n",
         phrase="a stage trains from its start step on",
         mistake=_START_EXCLUSIVE,
     ),
