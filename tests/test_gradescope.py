@@ -20,12 +20,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from course.impl import EXERCISE_PACKAGES
+
 from .helpers import ROOT
 
 # Every exercise file of the reference (their names are distinct across the packages, so a
 # submission of bare files is unambiguous).
 EXERCISES = sorted(
-    p for package in ("sfm", "nerf") for p in (ROOT / "solutions" / package).glob("*.py")
+    p for package in EXERCISE_PACKAGES for p in (ROOT / "solutions" / package).glob("*.py")
     if p.name != "__init__.py"
 )  # fmt: skip
 TIMES: list[float] = []
