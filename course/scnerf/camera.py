@@ -50,6 +50,7 @@ IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 NEWTON_STEPS = 8
 # Fixed-point steps that undo the ray offsets in `project` (exact when they are zero).
 OFFSET_STEPS = 6
+OFFSET_TOLERANCE = 1e-4  # pixels: the fixed point stops once a step moves no pixel more
 # Names of the parameter groups, as `SelfCalibratingCamera.parameter_groups` returns them.
 PARAMETER_GROUPS = ("intrinsics", "extrinsics", "distortion", "ray_offsets")
 
@@ -225,8 +226,9 @@ class SelfCalibratingCamera(nn.Module):
         The point is taken into the camera frame (``R^T (X - t)``), divided by its depth
         and distorted with :func:`distort_normalized`, then taken through ``K``. With
         ray offsets this is a fixed point (the offsets depend on the pixel being sought):
-        ``OFFSET_STEPS`` steps of "subtract the offsets at the current pixel, project
-        again", exact when the offsets are zero and converging when they vary slowly.
+        up to ``OFFSET_STEPS`` steps of "subtract the offsets at the current pixel,
+        project again", stopping once no pixel moves more than ``OFFSET_TOLERANCE``:
+        exact when the offsets are zero (two passes) and converging when they vary slowly.
 
         Args:
             points: (M, 3) world points.

@@ -47,6 +47,7 @@ IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 NEWTON_STEPS = 8
 # Fixed-point steps that undo the ray offsets in `project` (exact when they are zero).
 OFFSET_STEPS = 6
+OFFSET_TOLERANCE = 1e-4  # pixels: the fixed point stops once a step moves no pixel more
 # Names of the parameter groups, as `SelfCalibratingCamera.parameter_groups` returns them.
 PARAMETER_GROUPS = ("intrinsics", "extrinsics", "distortion", "ray_offsets")
 
@@ -130,11 +131,19 @@ def distort_normalized(n_u, k) -> torch.Tensor:
     k = _floats(k, "k", (2,), like=n_u)
     r2 = (n_u * n_u).sum(-1, keepdim=True)
     a, b = k[0] * r2, k[1] * r2 * r2
-    s = torch.ones_like(r2)
-    for _ in range(NEWTON_STEPS):
+
+    def newton(s):
         s2 = s * s
-        s = s - (s * (1.0 + a * s2 + b * s2 * s2) - 1.0) / (1.0 + 3.0 * a * s2 + 5.0 * b * s2 * s2)
-    return s * n_u
+        g = s * (1.0 + a * s2 + b * s2 * s2) - 1.0
+        return s - g / (1.0 + 3.0 * a * s2 + 5.0 * b * s2 * s2)
+
+    with torch.no_grad():
+        s = torch.ones_like(r2)
+        for _ in range(NEWTON_STEPS):
+            s = newton(s)
+    # One more step with gradients, from the root: its derivative is the implicit one,
+    # -dg/dk / g'(s), so backward does not unroll the iterations.
+    return newton(s) * n_u
     # END SOLUTION
 
 
@@ -268,7 +277,7 @@ class SelfCalibratingCamera(nn.Module):
         n_u = undistort_normalized(torch.stack([x, y], dim=-1), self.distortion())
         d_cam = torch.stack([n_u[:, 0], -n_u[:, 1], -torch.ones_like(x)], dim=-1)
         delta_o, delta_d = self._offsets(pixels)
-        c2w = self.c2w(idx)
+        c2w = self.c2w()[idx]  # every image once, then gathered
         R, t = c2w[:, :3, :3], c2w[:, :3, 3]
         rays_o = (R @ delta_o[:, :, None])[:, :, 0] + t
         rays_d = (R @ (d_cam + delta_d)[:, :, None])[:, :, 0]
@@ -281,8 +290,9 @@ class SelfCalibratingCamera(nn.Module):
         The point is taken into the camera frame (``R^T (X - t)``), divided by its depth
         and distorted with :func:`distort_normalized`, then taken through ``K``. With
         ray offsets this is a fixed point (the offsets depend on the pixel being sought):
-        ``OFFSET_STEPS`` steps of "subtract the offsets at the current pixel, project
-        again", exact when the offsets are zero and converging when they vary slowly.
+        up to ``OFFSET_STEPS`` steps of "subtract the offsets at the current pixel,
+        project again", stopping once no pixel moves more than ``OFFSET_TOLERANCE``:
+        exact when the offsets are zero (two passes) and converging when they vary slowly.
 
         Args:
             points: (M, 3) world points.
@@ -299,13 +309,14 @@ class SelfCalibratingCamera(nn.Module):
         # BEGIN SOLUTION
         points = _floats(points, "points", (None, 3), like=self.K0)
         idx = self._indices(image_idx, len(points))
-        c2w = self.c2w(idx)
+        c2w = self.c2w()[idx]  # every image once, then gathered
         R, t = c2w[:, :3, :3], c2w[:, :3, 3]
         x_cam = ((points - t)[:, None, :] @ R)[:, 0, :]  # R^T (X - t), row by row
         K, k = self.intrinsics(), self.distortion()
         in_front = x_cam[:, 2] < 0
         delta_o = torch.zeros_like(x_cam)
         delta_d = torch.zeros_like(x_cam)
+        pixels = None
         for step in range(OFFSET_STEPS + 1):
             # The ray is o + s d with d = (n_u.x, -n_u.y, -1) + delta_d: find n_u.
             y_cam = x_cam - delta_o
@@ -316,7 +327,9 @@ class SelfCalibratingCamera(nn.Module):
             n = distort_normalized(torch.stack([n_ux, n_uy], dim=-1), k)
             v = K[1, 1] * n[:, 1] + K[1, 2]
             u = K[0, 0] * n[:, 0] + K[0, 1] * n[:, 1] + K[0, 2]
-            pixels = torch.stack([u, v], dim=-1)
+            previous, pixels = pixels, torch.stack([u, v], dim=-1)
+            if step > 0 and float((pixels - previous).detach().abs().max()) <= OFFSET_TOLERANCE:
+                break  # converged (at once when the offsets are zero)
             if step < OFFSET_STEPS:
                 delta_o, delta_d = self._offsets(pixels)
         return torch.where(in_front[:, None], pixels, torch.full_like(pixels, float("nan")))

@@ -98,8 +98,17 @@ def projected_ray_distance(camera, idx_a, idx_b, p_a, p_b) -> torch.Tensor:
     x_a, x_b, t_a, t_b = closest_points_between_rays(o_a, d_a, o_b, d_b)
     p_a = check_tensor(p_a, "p_a", (len(o_a), 2), dtype=o_a.dtype).to(o_a.device)
     p_b = check_tensor(p_b, "p_b", (len(o_b), 2), dtype=o_b.dtype).to(o_b.device)
-    error_a = torch.linalg.vector_norm(camera.project(x_b, idx_a) - p_a, dim=-1)
-    error_b = torch.linalg.vector_norm(camera.project(x_a, idx_b) - p_b, dim=-1)
+    # Both projections in one call (pi_A of x_B, then pi_B of x_A): half the small steps.
+    n = len(p_a)
+
+    def index(i):  # an int, or a tensor the camera has accepted, as (n,) longs
+        if isinstance(i, torch.Tensor) and i.ndim == 1:
+            return i.to(device=x_a.device, dtype=torch.long)
+        return torch.full((n,), int(i), dtype=torch.long, device=x_a.device)
+
+    both = camera.project(torch.cat([x_b, x_a]), torch.cat([index(idx_a), index(idx_b)]))
+    error_a = torch.linalg.vector_norm(both[:n] - p_a, dim=-1)
+    error_b = torch.linalg.vector_norm(both[n:] - p_b, dim=-1)
     distance = 0.5 * (error_a + error_b)
     valid = (t_a > 0) & (t_b > 0) & torch.isfinite(distance)
     return torch.where(valid, distance, torch.full_like(distance, float("nan")))
