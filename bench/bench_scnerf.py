@@ -4,6 +4,7 @@ Usage::
 
     python bench/bench_scnerf.py                    # everything, 5 minutes a run
     python bench/bench_scnerf.py --minutes 10 --only ablation
+    python bench/bench_scnerf.py --minutes 3 --ablation-minutes 8   # as in bench/results
     python bench/bench_scnerf.py --only object,unseen,self,bound
 
 Every run is ``course scnerf train`` with the reference (``course/provided/scnerf_train``)
@@ -202,6 +203,9 @@ def calibration_rows(name: str, m: dict, bound_result: dict | None) -> list[list
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=5.0, help="training budget per run")
+    parser.add_argument("--ablation-minutes", type=float, default=None,
+                        help="budget of the ablation's and the starts' runs "
+                             "(default: --minutes)")  # fmt: skip
     parser.add_argument("--only", default="ablation,object,unseen,self,bound,chain",
                         help="comma-separated parts to run")  # fmt: skip
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
@@ -212,8 +216,12 @@ def main(argv=None) -> int:
     from data_synthetic.scnerf_scenes import write_scnerf_object
 
     args.out.mkdir(parents=True, exist_ok=True)
-    results: dict = {"minutes": args.minutes, "seed": args.seed}
-    report = [f"# Self-calibrating NeRF, {args.minutes:g} minutes a run (2-core CPU)\n"]
+    ablation_minutes = args.ablation_minutes or args.minutes
+    results: dict = {"minutes": args.minutes, "ablation_minutes": ablation_minutes,
+                     "seed": args.seed}  # fmt: skip
+    report = [f"# Self-calibrating NeRF on a 2-core CPU: {ablation_minutes:g} minutes a run "
+              f"for the ablation and the starts, {args.minutes:g} for the calibration and "
+              "the chain\n"]  # fmt: skip
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)
         if "ablation" in parts:
@@ -221,7 +229,7 @@ def main(argv=None) -> int:
             for name, stages in ABLATION:
                 print(f"ablation: {name} ...", flush=True)
                 m = run_isolated(SCNERF_FORWARD_DIR, scratch / f"ablation{len(rows)}",
-                                 args.minutes, stages, seed=args.seed)  # fmt: skip
+                                 ablation_minutes, stages, seed=args.seed)  # fmt: skip
                 results.setdefault("ablation", {})[name] = m
                 rows.append(training_row(name, m))
             text = table(TRAINING_HEADER, rows)
@@ -299,7 +307,7 @@ def main(argv=None) -> int:
                 else:
                     print(f"start: {init} ...", flush=True)
                     m = run_isolated(SCNERF_FORWARD_DIR, scratch / f"start_{init}",
-                                     args.minutes, init=init, seed=args.seed)  # fmt: skip
+                                     ablation_minutes, init=init, seed=args.seed)  # fmt: skip
                 results.setdefault("start", {})[init] = m
                 rows.append(training_row(f"--init {init}", m))
             text = table(TRAINING_HEADER, rows)

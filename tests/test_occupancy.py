@@ -92,6 +92,48 @@ def test_scene_cube_moves_with_the_cameras(train_views):
     assert half_size == pytest.approx(2.0, abs=1e-5)
 
 
+def test_scene_cube_of_the_blender_cameras_keeps_its_rule_given_near(train_views):
+    # An orbit converges (axes spread far beyond FORWARD_FACING_DEG): near, K and the size
+    # change nothing.
+    size = (train_views.width, train_views.height)
+    centre, half_size = scene_cube(train_views.c2w, train_views.far, 2.0, train_views.K, size)
+    assert float(centre.norm()) < 1e-5
+    assert half_size == pytest.approx(2.0, abs=1e-5)
+
+
+@pytest.mark.parametrize("toe_in_deg", [0.0, 1.0, 5.0])
+def test_scene_cube_of_forward_facing_cameras_holds_every_frustum(toe_in_deg):
+    # A 4x4 grid of cameras in the plane z = 0 looking down -z, each turned toward a point
+    # `toe_in_deg` off parallel: the least-squares point of their axes is ill-conditioned
+    # (behind them, or deep in the scene). Every point of every frustum between near and
+    # far must lie in the cube, and the cube must not be far larger than their hull.
+    near, far, width, height = 2.0, 9.0, 128, 96
+    K = torch.tensor([[112.0, 0.0, 64.0], [0.0, 111.0, 48.0], [0.0, 0.0, 1.0]])
+    generator = torch.Generator().manual_seed(3)
+    poses = []
+    for x in torch.linspace(-0.6, 0.6, 4):
+        for y in torch.linspace(-0.4, 0.4, 4):
+            turn = math.radians(toe_in_deg) * (2 * torch.rand(2, generator=generator) - 1)
+            c, s = torch.cos(turn), torch.sin(turn)
+            Ry = torch.tensor([[c[0], 0, s[0]], [0, 1, 0], [-s[0], 0, c[0]]])
+            Rx = torch.tensor([[1, 0, 0], [0, c[1], -s[1]], [0, s[1], c[1]]])
+            pose = torch.eye(4)
+            pose[:3, :3] = Ry @ Rx
+            pose[:3, 3] = torch.tensor([float(x), float(y), 0.0])
+            poses.append(pose)
+    c2w = torch.stack(poses)
+    centre, half_size = scene_cube(c2w, far, near, K, (width, height))
+    u, v = torch.meshgrid(torch.linspace(0, width, 9), torch.linspace(0, height, 7), indexing="ij")
+    directions = torch.stack(
+        [(u - K[0, 2]) / K[0, 0], -(v - K[1, 2]) / K[1, 1], -torch.ones_like(u)], dim=-1
+    ).reshape(-1, 3)
+    points = torch.cat([directions * z for z in torch.linspace(near, far, 8)])
+    world = points[None] @ c2w[:, :3, :3].transpose(1, 2) + c2w[:, None, :3, 3]
+    assert float((world.reshape(-1, 3) - centre).abs().max()) <= half_size
+    extent = world.reshape(-1, 3).amax(0) - world.reshape(-1, 3).amin(0)
+    assert half_size <= 1.1 * float(extent.max()) / 2 + 1e-4
+
+
 # --- carving -----------------------------------------------------------------------------
 
 

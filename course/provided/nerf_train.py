@@ -128,13 +128,30 @@ def load_views(data_dir, split: str, device, downscale: int = 1) -> Views:
     )
 
 
-def scene_cube(c2w: torch.Tensor, far: float) -> tuple[torch.Tensor, float]:
-    """The cube the occupancy grid covers: centred on the point closest to every camera's
-    viewing axis (least squares), reaching ``far`` from the nearest camera along its axis.
+# Cameras whose axes all lie within this many degrees of their mean face forward (LLFF).
+FORWARD_FACING_DEG = 20.0
 
-    For the Blender scenes (cameras at radius 4 looking at the origin, far 6) it is the
-    cube of half-size 2 around the origin (their objects lie within 1.5 of it). With the
-    occupancy grid, points outside it are empty.
+
+def scene_cube(
+    c2w: torch.Tensor, far: float, near: float | None = None, K=None, size=None
+) -> tuple[torch.Tensor, float]:
+    """The cube the occupancy grid covers (and the scene frame maps to [-1, 1]^3).
+
+    Cameras that look at a common point (an orbit): the cube is centred on the point
+    closest to every camera's viewing axis (least squares) and reaches ``far`` from the
+    nearest camera along its axis. For the Blender scenes (cameras at radius 4 looking at
+    the origin, far 6) it is the cube of half-size 2 around the origin (their objects lie
+    within 1.5 of it).
+
+    Given ``near``, the cameras must really converge: their axes spread at least
+    ``FORWARD_FACING_DEG`` from the mean axis, and that point lies between ``near`` and
+    ``far`` in front of every camera. Forward-facing cameras (nearly parallel axes) fail
+    this: their least-squares point is ill-conditioned (it can land behind them, or deep in
+    the scene), and a cube around it would cut the scene off. They get the cube around
+    their viewing frusta between ``near`` and ``far`` instead (the image corners through
+    ``K`` and ``size = (width, height)`` when given, else the axes), 10% larger for the
+    lens's distortion.
+    With the occupancy grid, points outside the cube are empty.
     """
     centres = c2w[:, :3, 3].double()
     axes = -c2w[:, :3, 2].double()
@@ -143,13 +160,42 @@ def scene_cube(c2w: torch.Tensor, far: float) -> tuple[torch.Tensor, float]:
     projectors = eye - axes[:, :, None] * axes[:, None, :]  # onto each axis's normal plane
     A = projectors.sum(0)
     b = (projectors @ centres[:, :, None]).sum(0)[:, 0]
-    if torch.linalg.matrix_rank(A) < 3:  # parallel axes: no single point
-        centre = centres.mean(0)
-    else:
-        centre = torch.linalg.solve(A, b)
+    converging = torch.linalg.matrix_rank(A) == 3
+    centre = torch.linalg.solve(A, b) if converging else centres.mean(0)
+    if near is not None:
+        depth = ((centre - centres) * axes).sum(1)
+        mean_axis = axes.mean(0) / axes.mean(0).norm().clamp_min(1e-12)
+        spread = float(torch.rad2deg(torch.arccos((axes @ mean_axis).clamp(-1, 1))).max())
+        converging = (
+            converging
+            and spread >= FORWARD_FACING_DEG
+            and bool(((depth > near) & (depth < far)).all())
+        )
+        if not converging:
+            return _frustum_cube(c2w.double(), float(near), float(far), K, size)
     distance = (centres - centre).norm(dim=1).min()
     half_size = max(float(far - distance), 0.05 * float(far))
     return centre.float(), half_size
+
+
+def _frustum_cube(c2w, near: float, far: float, K, size) -> tuple[torch.Tensor, float]:
+    """The cube around every camera's frustum between the depths ``near`` and ``far``."""
+    if K is not None and size is not None:
+        K = torch.as_tensor(K, dtype=torch.float64)
+        width, height = size
+        u = torch.tensor([0.0, width, 0.0, width], dtype=torch.float64)
+        v = torch.tensor([0.0, 0.0, height, height], dtype=torch.float64)
+        x = (u - K[0, 2]) / K[0, 0]
+        y = -(v - K[1, 2]) / K[1, 1]  # OpenGL camera: +y up, looking down -z
+        rays = torch.stack([x, y, -torch.ones_like(x)], dim=-1)
+    else:
+        rays = torch.tensor([[0.0, 0.0, -1.0]], dtype=torch.float64)
+    rays = torch.cat([rays * near, rays * far])  # camera-frame points at both depths
+    points = rays[None] @ c2w[:, :3, :3].transpose(1, 2) + c2w[:, None, :3, 3]
+    points = points.reshape(-1, 3)
+    low, high = points.min(0).values, points.max(0).values
+    half_size = 1.1 * float((high - low).max()) / 2
+    return ((low + high) / 2).float(), max(half_size, 0.05 * far)
 
 
 # --- the models -------------------------------------------------------------------------
@@ -469,7 +515,10 @@ def train(options: TrainOptions) -> dict:
     optimizer = torch.optim.Adam(_parameters(coarse, fine), lr=preset.lr)
     grid = None
     if preset.occupancy_grid:
-        centre, half_size = scene_cube(train_views.c2w.cpu(), train_views.far)
+        centre, half_size = scene_cube(
+            train_views.c2w.cpu(), train_views.far, train_views.near, train_views.K,
+            (train_views.width, train_views.height),
+        )  # fmt: skip
         grid = OccupancyGrid(centre, half_size, preset.grid_resolution, device=device)
         grid.carve(train_views.c2w, train_views.K, train_views.alphas)
         grid.use_density = False  # until the warm-up ends

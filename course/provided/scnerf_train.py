@@ -129,7 +129,10 @@ class SCTrainOptions:
     eval_views: int | None = None
     curve_every_s: float = 15.0
     checkpoint_every_s: float = 60.0
-    prd_weight: float = 0.05
+    # The distance (pixels) against the MSE: only the camera feels it, and at 0.05 the
+    # photometric pull of a young NeRF won (scnerf_object, 2 minutes: pixel rays 0.46 px,
+    # focal +1.4%, principal point 1.3 px at 0.05; 0.28 px, +0.9%, 0.9 px at 0.5; 5 as 0.5).
+    prd_weight: float = 0.5
     prd_threshold_px: float | None = None  # default: 3% of the image diagonal
     grid_size: int = 10
     matching: dict = field(default_factory=dict)  # correspondence options
@@ -352,7 +355,10 @@ def train(options: SCTrainOptions) -> dict:
     ).to(device)  # fmt: skip
     coarse, fine = build_models(preset, device)
     optimizer = torch.optim.Adam(_parameters(coarse, fine), lr=preset.lr)
-    centre, half_size = scene_cube(torch.as_tensor(c2w0, dtype=torch.float32), train_data.far)
+    centre, half_size = scene_cube(
+        torch.as_tensor(c2w0, dtype=torch.float32), train_data.far, train_data.near, K0,
+        (width, height),
+    )  # fmt: skip
     if options.init == "self":
         centre = torch.tensor([0.0, 0.0, -0.5 * (train_data.near + train_data.far)])
     frame = SceneFrame(centre, half_size)
