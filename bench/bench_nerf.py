@@ -152,9 +152,7 @@ def profile(steps: int, warm_up: int = 300) -> None:
     preset = PRESETS["cpu"]
     views = nerf_train.load_views(NERF_SCENE_DIR, "train", device)
     coarse, _ = nerf_train.build_models(preset, device)
-    centre, half_size = nerf_train.scene_cube(
-        views.c2w, views.far, views.near, views.K, (views.width, views.height)
-    )
+    centre, half_size = nerf_train.views_cube(views)
     grid = OccupancyGrid(centre, half_size, preset.grid_resolution, device=device)
     grid.carve(views.c2w, views.K, views.alphas)
     field = SkipEmpty(coarse, grid)

@@ -90,7 +90,7 @@ def draw_rays(ax, rays_o, rays_d, near, far, every):
 def rays_figure(rays, data_dir=NERF_SCENE_DIR, view=TEST_VIEW, every=None):
     """The 3D figure of the rays of test camera ``view``, drawn with ``rays.get_rays``."""
     from course.provided.blender import load_blender
-    from course.provided.nerf_train import scene_cube
+    from course.provided.nerf_train import views_cube
 
     test = load_blender(data_dir, "test")
     train = load_blender(data_dir, "train")
@@ -109,7 +109,7 @@ def rays_figure(rays, data_dir=NERF_SCENE_DIR, view=TEST_VIEW, every=None):
     ax.plot(
         [], [], color="tab:orange", label=f"scene's bounding sphere (r = {scene['scene_radius']:g})"
     )
-    centre, half_size = scene_cube(train.c2w, train.far, train.near, train.K, (width, height))
+    centre, half_size = views_cube(train)
     draw_cube(ax, centre.numpy(), half_size, color="tab:purple", linewidth=0.8)
     ax.plot([], [], color="tab:purple", label=f"occupancy grid's cube (half-size {half_size:.2g})")
     limit = 1.1 * float(train.c2w[:, :3, 3].norm(dim=1).max())

@@ -178,6 +178,12 @@ def scene_cube(
     return centre.float(), half_size
 
 
+def views_cube(views) -> tuple[torch.Tensor, float]:
+    """:func:`scene_cube` of loaded views (anything with ``c2w, near, far, K, width,
+    height``)."""
+    return scene_cube(views.c2w.cpu(), views.far, views.near, views.K, (views.width, views.height))
+
+
 def _frustum_cube(c2w, near: float, far: float, K, size) -> tuple[torch.Tensor, float]:
     """The cube around every camera's frustum between the depths ``near`` and ``far``."""
     if K is not None and size is not None:
@@ -515,10 +521,7 @@ def train(options: TrainOptions) -> dict:
     optimizer = torch.optim.Adam(_parameters(coarse, fine), lr=preset.lr)
     grid = None
     if preset.occupancy_grid:
-        centre, half_size = scene_cube(
-            train_views.c2w.cpu(), train_views.far, train_views.near, train_views.K,
-            (train_views.width, train_views.height),
-        )  # fmt: skip
+        centre, half_size = views_cube(train_views)
         grid = OccupancyGrid(centre, half_size, preset.grid_resolution, device=device)
         grid.carve(train_views.c2w, train_views.K, train_views.alphas)
         grid.use_density = False  # until the warm-up ends
