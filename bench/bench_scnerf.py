@@ -4,8 +4,11 @@ Usage::
 
     python bench/bench_scnerf.py                    # everything, 5 minutes a run
     python bench/bench_scnerf.py --minutes 10 --only ablation
-    python bench/bench_scnerf.py --minutes 3 --ablation-minutes 8   # as in bench/results
-    python bench/bench_scnerf.py --only object,unseen,self,bound
+    python bench/bench_scnerf.py --minutes 3 --ablation-minutes 15  # as in bench/results
+    python bench/bench_scnerf.py --only object,unseen,bound
+
+``--only`` runs some parts and keeps the others' tables from the last ``scnerf.json`` in
+``--out`` (each part's heading says its budget).
 
 Every run is ``course scnerf train`` with the reference (``course/provided/scnerf_train``)
 on this machine's CPU, for the same time budget, each in its own process one after the
@@ -16,7 +19,9 @@ other, so rows compare at equal cost. Tables (Markdown) are printed and saved to
    NeRF with the camera frozen; + intrinsics and extrinsics; + distortion and ray
    offsets; + the projected ray distance. PSNR / SSIM on training and held-out views,
    the projected ray distance (median over the matches), the pixel-ray error, focal and
-   principal point errors, k1, k2, rotation and camera-centre errors.
+   principal point errors, k1, k2, rotation and camera-centre errors. A fifth row, the
+   ceiling, trains with the true camera frozen (a copy of the scene whose transforms hold
+   the truth): the most any calibration can give at that budget.
 2. **object**: the full model on ``scnerf_object``, printed beside its start and beside
    the **bound**: what a bundle adjustment over the whole camera reaches on exact
    correspondences with the measured matching noise (``course.provided.calibration_bound``).
@@ -50,6 +55,8 @@ ABLATION = [
     ("+ distortion, ray offsets", ("camera", "distortion")),
     ("+ projected ray distance", ("camera", "distortion", "prd")),
 ]
+CEILING = "true camera (frozen)"
+PARTS = ("ablation", "object", "unseen", "self", "bound", "chain")
 # Object-centric scenes the trainer was not tuned on: other lenses, other sizes.
 UNSEEN = [
     ("160x120, f -12%, k1 0.12", (160, 120), {"fx_128": 98.0, "fy_128": 98.5,
@@ -200,76 +207,151 @@ def calibration_rows(name: str, m: dict, bound_result: dict | None) -> list[list
     return rows  # fmt: skip
 
 
+def true_camera_copy(folder: Path, dest: Path) -> Path:
+    """A copy of a self-calibration folder whose ``transforms_*.json`` hold the true camera.
+
+    Trained with the camera frozen, it is the ablation's ceiling: what the same NeRF reaches
+    in the same budget when nothing about the camera is wrong.
+    """
+    import shutil
+
+    shutil.copytree(folder, dest)
+    truth = json.loads((dest / "ground_truth.json").read_text())
+    for split in ("train", "test"):
+        path = dest / f"transforms_{split}.json"
+        start = json.loads(path.read_text())
+        frames = [{k: v for k, v in f.items() if k != "split"}
+                  for f in truth["frames"] if f["split"] == split]  # fmt: skip
+        if [f["file_path"] for f in frames] != [f["file_path"] for f in start["frames"]]:
+            raise ValueError(f"{folder}: ground_truth.json and {path.name} list other frames")
+        fields = {k: v for k, v in truth.items() if k in start and k != "frames"}
+        path.write_text(json.dumps({**start, **fields, "frames": frames}, indent=2) + "\n")
+    return dest
+
+
+def render(results: dict) -> str:
+    """The Markdown report of every part in ``results`` (also those of earlier runs)."""
+    report = ["# Self-calibrating NeRF on a 2-core CPU\n",
+              "Each part was trained for the minutes its heading gives, every row in its own "
+              "process, one after the other, on the same machine.\n"]  # fmt: skip
+    if "ablation" in results:
+        part = results["ablation"]
+        rows = [training_row(name, m) for name, m in part["rows"].items()]
+        note = (f"The row {CEILING!r} is not one of the paper's: the same NeRF trained with the "
+                "camera frozen on a copy of the scene whose transforms hold the true camera, "
+                "the most any camera can give in this budget.")  # fmt: skip
+        report += [f"## The paper's Table 5 on scnerf_forward (COLMAP-like start), "
+                   f"{part['minutes']:g} minutes a row\n",
+                   note + "\n" if CEILING in part["rows"] else "",
+                   table(TRAINING_HEADER, rows), ""]  # fmt: skip
+    if "calibration" in results:
+        part = results["calibration"]
+        rows = []
+        for name, row in part["rows"].items():
+            rows += calibration_rows(name, row["training"], row["bound"])
+        report += [f"## Calibration against the truth and the bundle-adjustment bound, "
+                   f"{part['minutes']:g} minutes a run\n",
+                   table(["", *[c[0] for c in CAMERA_COLUMNS]], rows), ""]  # fmt: skip
+    if "forward_bound" in results:
+        b = results["forward_bound"]
+        report += [f"Forward-facing bound (noise {b['noise_px']:.2f} px):\n",
+                   table(["scnerf_forward", *[c[0] for c in CAMERA_COLUMNS]],
+                         [["BA bound", *camera_cells(b)]]), ""]  # fmt: skip
+    if "chain" in results:
+        part = results["chain"]
+        heading = (f"## Photos to SfM to NeRF: building_nerf (SfM {part['sfm_s']:.0f} s, then "
+                   f"{part['minutes']:g} minutes a row)\n")  # fmt: skip
+        if part.get("sfm_exit", 0) != 0:
+            text = f"course sfm failed (exit {part['sfm_exit']})"
+        else:
+            text = table(
+                TRAINING_HEADER, [training_row(name, m) for name, m in part["rows"].items()]
+            )
+            text += "\n\n" + table(["camera", *[c[0] for c in CAMERA_COLUMNS]], [
+                ["SfM (the start)", *camera_cells(part["start_camera"])],
+                ["self-calibrated", *camera_cells(part["rows"][ABLATION[-1][0]].get("camera"))],
+            ])  # fmt: skip
+        report += [heading, text, ""]
+    if "start" in results:
+        part = results["start"]
+        rows = [training_row(f"--init {init}", m) for init, m in part["rows"].items()]
+        report += [
+            f"## From the paper's self-calibration start (scnerf_forward), "
+            f"{part['minutes']:g} minutes a row\n",
+            table(TRAINING_HEADER, rows),
+            "",
+        ]
+    return "\n".join(report) + "\n"
+
+
+def _without_curves(metrics: dict) -> dict:
+    return {k: v for k, v in metrics.items() if k != "curve"}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=float, default=5.0, help="training budget per run")
     parser.add_argument("--ablation-minutes", type=float, default=None,
                         help="budget of the ablation's and the starts' runs "
                              "(default: --minutes)")  # fmt: skip
-    parser.add_argument("--only", default="ablation,object,unseen,self,bound,chain",
-                        help="comma-separated parts to run")  # fmt: skip
+    parser.add_argument(
+        "--only",
+        default=",".join(PARTS),
+        help=f"comma-separated parts to run, of {','.join(PARTS)}; the "
+        "others' tables are kept from the last run's scnerf.json",
+    )
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     parts = set(args.only.split(","))
+    if not parts <= set(PARTS):
+        parser.error(f"--only: unknown parts {sorted(parts - set(PARTS))}; known: {PARTS}")
     from data_synthetic import SCNERF_FORWARD_DIR, SCNERF_OBJECT_DIR
     from data_synthetic.scnerf_scenes import write_scnerf_object
 
     args.out.mkdir(parents=True, exist_ok=True)
+    saved = args.out / "scnerf.json"
+    results: dict = json.loads(saved.read_text()) if saved.is_file() else {}
+    if results.get("seed", args.seed) != args.seed:
+        results = {}  # another seed's tables are not kept beside these
+    results["seed"] = args.seed
     ablation_minutes = args.ablation_minutes or args.minutes
-    results: dict = {"minutes": args.minutes, "ablation_minutes": ablation_minutes,
-                     "seed": args.seed}  # fmt: skip
-    report = [f"# Self-calibrating NeRF on a 2-core CPU: {ablation_minutes:g} minutes a run "
-              f"for the ablation and the starts, {args.minutes:g} for the calibration and "
-              "the chain\n"]  # fmt: skip
     with tempfile.TemporaryDirectory() as scratch:
         scratch = Path(scratch)
         if "ablation" in parts:
-            rows = []
-            for name, stages in ABLATION:
+            rows = {}
+            runs = [(name, SCNERF_FORWARD_DIR, stages) for name, stages in ABLATION]
+            runs.append((CEILING, true_camera_copy(SCNERF_FORWARD_DIR, scratch / "true"), ()))
+            for name, folder, stages in runs:
                 print(f"ablation: {name} ...", flush=True)
-                m = run_isolated(SCNERF_FORWARD_DIR, scratch / f"ablation{len(rows)}",
-                                 ablation_minutes, stages, seed=args.seed)  # fmt: skip
-                results.setdefault("ablation", {})[name] = m
-                rows.append(training_row(name, m))
-            text = table(TRAINING_HEADER, rows)
-            report += ["## The paper's Table 5 on scnerf_forward (COLMAP-like start)\n", text, ""]
-            print(text, flush=True)
-        calibration = []
-        scenes = []
-        if "object" in parts:
-            scenes.append(("scnerf_object", SCNERF_OBJECT_DIR))
-        if "unseen" in parts:
-            for name, size, camera in UNSEEN:
-                folder = write_scnerf_object(scratch / name.split(",")[0], size=size,
-                                             camera=camera)  # fmt: skip
-                scenes.append((f"unseen {name}", folder))
-        for name, folder in scenes:
-            print(f"calibration: {name} ...", flush=True)
-            out = scratch / f"calibration{len(calibration)}"
-            m = run_isolated(folder, out, args.minutes, seed=args.seed)
-            b = None
-            if "bound" in parts:
-                noise = matching_noise(folder, out)
-                b = bound(folder, noise)
-                b["noise_px"] = noise
-            results.setdefault("calibration", {})[name] = {"training": m, "bound": b}
-            calibration += calibration_rows(name, m, b)
-            print(f"  test PSNR {m.get('test_psnr', float('nan')):.2f} dB", flush=True)
-        if calibration:
-            text = table(["", *[c[0] for c in CAMERA_COLUMNS]], calibration)
-            report += ["## Calibration against the truth and the bundle-adjustment bound\n",
-                       text, ""]  # fmt: skip
-            print(text, flush=True)
-        if "bound" in parts and "ablation" in parts:
-            out = scratch / "ablation3"
+                rows[name] = _without_curves(run_isolated(
+                    folder, scratch / f"ablation{len(rows)}", ablation_minutes, stages,
+                    seed=args.seed))  # fmt: skip
+                print("  " + " | ".join(training_row(name, rows[name])[:5]), flush=True)
+            results["ablation"] = {"minutes": ablation_minutes, "rows": rows}
+        if "object" in parts or "unseen" in parts:
+            scenes = [("scnerf_object", SCNERF_OBJECT_DIR)] if "object" in parts else []
+            if "unseen" in parts:
+                for name, size, camera in UNSEEN:
+                    folder = write_scnerf_object(scratch / name.split(",")[0], size=size,
+                                                 camera=camera)  # fmt: skip
+                    scenes.append((f"unseen {name}", folder))
+            rows = {}
+            for name, folder in scenes:
+                print(f"calibration: {name} ...", flush=True)
+                out = scratch / f"calibration{len(rows)}"
+                m = run_isolated(folder, out, args.minutes, seed=args.seed)
+                b = None
+                if "bound" in parts:
+                    noise = matching_noise(folder, out)
+                    b = {**bound(folder, noise), "noise_px": noise}
+                rows[name] = {"training": m, "bound": b}
+                print(f"  test PSNR {m.get('test_psnr', float('nan')):.2f} dB", flush=True)
+            results["calibration"] = {"minutes": args.minutes, "rows": rows}
+        if "bound" in parts:
+            out = scratch / "forward_matches"  # the trainer's correspondences, found afresh
             noise = matching_noise(SCNERF_FORWARD_DIR, out)
-            b = bound(SCNERF_FORWARD_DIR, noise)
-            results["forward_bound"] = b
-            text = table(["scnerf_forward", *[c[0] for c in CAMERA_COLUMNS]],
-                         [["BA bound", *camera_cells(b)]])  # fmt: skip
-            report += [f"Forward-facing bound (noise {noise:.2f} px):\n", text, ""]
-            print(text, flush=True)
+            results["forward_bound"] = {**bound(SCNERF_FORWARD_DIR, noise), "noise_px": noise}
         if "chain" in parts:
             from data_synthetic import BUILDING_NERF_DIR
 
@@ -278,49 +360,34 @@ def main(argv=None) -> int:
             started = time.perf_counter()
             code = _course(["sfm", str(BUILDING_NERF_DIR), "--out", str(sfm_out),
                             "--from-images", "--solutions"])  # fmt: skip
-            sfm_s = time.perf_counter() - started
-            rows = []
+            part = {"minutes": args.minutes, "sfm_s": time.perf_counter() - started,
+                    "sfm_exit": code, "rows": {}}  # fmt: skip
             if code == 0:
                 for name, stages in (ABLATION[0], ABLATION[-1]):
                     print(f"chain: {name} ...", flush=True)
-                    m = run_isolated(sfm_out, scratch / f"chain{len(rows)}", args.minutes,
-                                     stages, seed=args.seed)  # fmt: skip
-                    results.setdefault("chain", {})[name] = m
-                    rows.append(training_row(name, m))
-                first = results["chain"][ABLATION[0][0]]
-                start = dict(first["curve"][0]) if first.get("curve") else {}
-                text = table(TRAINING_HEADER, rows)
-                text += "\n\n" + table(["camera", *[c[0] for c in CAMERA_COLUMNS]], [
-                    ["SfM (the start)", *camera_cells(start)],
-                    ["self-calibrated", *camera_cells(results["chain"][ABLATION[-1][0]].get(
-                        "camera"))],
-                ])  # fmt: skip
-            else:
-                text = f"course sfm failed (exit {code})"
-            report += [f"## Photos to SfM to NeRF: building_nerf (SfM {sfm_s:.0f} s)\n", text, ""]
-            print(text, flush=True)
+                    m = run_isolated(sfm_out, scratch / f"chain{len(part['rows'])}",
+                                     args.minutes, stages, seed=args.seed)  # fmt: skip
+                    if not part["rows"]:
+                        part["start_camera"] = dict(m["curve"][0]) if m.get("curve") else {}
+                    part["rows"][name] = _without_curves(m)
+            results["chain"] = part
         if "self" in parts:
-            rows = []
+            rows = {}
+            last = results.get("ablation", {})
             for init in ("given", "self"):
-                if init == "given" and "ablation" in results:  # the ablation's last row
-                    m = results["ablation"][ABLATION[-1][0]]
-                else:
-                    print(f"start: {init} ...", flush=True)
-                    m = run_isolated(SCNERF_FORWARD_DIR, scratch / f"start_{init}",
-                                     ablation_minutes, init=init, seed=args.seed)  # fmt: skip
-                results.setdefault("start", {})[init] = m
-                rows.append(training_row(f"--init {init}", m))
-            text = table(TRAINING_HEADER, rows)
-            report += ["## From the paper's self-calibration start (scnerf_forward)\n", text, ""]
-            print(text, flush=True)
-    (args.out / "scnerf.md").write_text("\n".join(report) + "\n")
-    for part in results.values():
-        if isinstance(part, dict):
-            for row in part.values():
-                if isinstance(row, dict):
-                    row.pop("curve", None) if "training" not in row else None
-    (args.out / "scnerf.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
-    print(f"wrote {args.out / 'scnerf.md'} and {args.out / 'scnerf.json'}")
+                if init == "given" and last.get("minutes") == ablation_minutes:
+                    rows[init] = last["rows"][ABLATION[-1][0]]  # the ablation's last row
+                    continue
+                print(f"start: {init} ...", flush=True)
+                rows[init] = _without_curves(run_isolated(
+                    SCNERF_FORWARD_DIR, scratch / f"start_{init}", ablation_minutes,
+                    init=init, seed=args.seed))  # fmt: skip
+            results["start"] = {"minutes": ablation_minutes, "rows": rows}
+    text = render(results)
+    print(text, flush=True)
+    (args.out / "scnerf.md").write_text(text)
+    saved.write_text(json.dumps(results, indent=2, default=str) + "\n")
+    print(f"wrote {args.out / 'scnerf.md'} and {saved}")
     return 0
 
 
