@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
+import os
 import sys
 import tempfile
 import time
@@ -88,6 +89,7 @@ def run_isolated(data, out, minutes, stages=("camera", "distortion", "prd"), ini
     with multiprocessing.get_context("spawn").Pool(1) as pool:
         metrics = pool.apply(_run, (str(data), str(out), minutes, stages, init, seed))
     metrics["wall_s"] = time.perf_counter() - started
+    metrics["load_average"] = os.getloadavg()  # 1, 5 and 15 minutes, at the row's end
     return metrics
 
 
@@ -244,6 +246,11 @@ def render(results: dict) -> str:
                    f"{part['minutes']:g} minutes a row\n",
                    note + "\n" if CEILING in part["rows"] else "",
                    table(TRAINING_HEADER, rows), ""]  # fmt: skip
+        loads = [f"{m['load_average'][0]:.1f}" for m in part["rows"].values()
+                 if m.get("load_average")]  # fmt: skip
+        if len(loads) == len(rows):
+            report += ["Load average (1 minute) at the end of each row, in order: "
+                       f"{', '.join(loads)} (2 is both cores busy).\n"]  # fmt: skip
     if "calibration" in results:
         part = results["calibration"]
         rows = []
