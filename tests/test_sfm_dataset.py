@@ -175,10 +175,187 @@ def test_jpg_images_are_accepted(tmp_path):
     assert ds.load_image(2).shape == (8, 8, 3)
 
 
-def test_highest_image_id_sets_n_images(tmp_path):
-    # Only matching1.txt, but a match into image 4: four images.
-    ds = small_dataset(tmp_path, **{"matching1.txt": "nFeatures: 1\n2 0 0 0 1 2 4 3 4\n"})
-    assert ds.n_images == 4
+def test_an_image_file_sets_n_images_and_admits_its_id(tmp_path):
+    # Two matching files (three images), a match into image 4 and the file 4.png.
+    folder = write_files(
+        tmp_path / "data",
+        {
+            "calibration.txt": CALIBRATION,
+            "matching1.txt": "nFeatures: 1\n2 0 0 0 1 2 4 3 4\n",
+            "matching2.txt": MATCHING2,
+        },
+    )
+    iio.imwrite(folder / "4.png", np.zeros((4, 6, 3), np.uint8))
+    ds = load_sfm_dataset(folder)
+    assert ds.n_images == 4 and ds.pairs() == [(1, 4), (2, 3)]
+    assert load_sfm_dataset(folder, n_images=6).n_images == 6
+
+
+def test_an_image_id_beyond_the_files_is_an_error(tmp_path):
+    # Two matching files describe three images: image 4 has neither a file nor a
+    # matching3.txt, so the id is a mistake (without n_images).
+    with pytest.raises(
+        DatasetFormatError,
+        match=r"matching1\.txt, line 2: image id 4 is beyond the 3 images \(matching files "
+        r"up to matching2\.txt\)",
+    ):
+        small_dataset(tmp_path, **{"matching1.txt": "nFeatures: 1\n2 0 0 0 1 2 4 3 4\n"})
+
+
+@pytest.mark.parametrize("image_id", ["1000000", "1e15", "1e30"])
+def test_a_huge_image_id_is_a_one_line_error_not_a_memory_error(tmp_path, image_id):
+    text = f"nFeatures: 2\n2 0 0 0 1 2 2 3 4\n2 0 0 0 1 2 {image_id} 3 4\n"
+    with pytest.raises(DatasetFormatError, match=r"matching1\.txt, line 3: image id \d+ is beyond"):
+        small_dataset(tmp_path, **{"matching1.txt": text})
+
+
+def test_pairs_memory_grows_with_the_observations_not_the_images(tmp_path):
+    # 200 000 images: a dense rows x images matrix and its images x images product would
+    # take hundreds of gigabytes; the sparse count takes a few megabytes.
+    import tracemalloc
+
+    folder = write_files(
+        tmp_path / "data",
+        {"calibration.txt": CALIBRATION, "matching1.txt": MATCHING1, "matching2.txt": MATCHING2},
+    )
+    ds = load_sfm_dataset(folder, n_images=200_000)
+    tracemalloc.start()
+    try:
+        assert ds.pairs() == [(1, 2), (1, 3), (2, 3)]
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 50e6, peak
+
+
+def test_a_stray_image_number_is_an_error_and_ignored_beyond_n_images(tmp_path):
+    folder = write_files(
+        tmp_path / "data",
+        {"calibration.txt": CALIBRATION, "matching1.txt": MATCHING1, "matching2.txt": MATCHING2},
+    )
+    iio.imwrite(folder / "1000000000000000.png", np.zeros((4, 6, 3), np.uint8))
+    with pytest.raises(
+        DatasetFormatError, match=r"1000000000000000\.png: image number 1000000000000000 is far"
+    ):
+        load_sfm_dataset(folder)
+    ds = load_sfm_dataset(folder, n_images=3)
+    assert ds.image_files == (None, None, None)
+
+
+def test_two_matching_files_for_one_image_are_an_error(tmp_path):
+    with pytest.raises(
+        DatasetFormatError,
+        match=r"two matching files for image 2, matching02\.txt and matching2\.txt",
+    ):
+        small_dataset(tmp_path, **{"matching02.txt": MATCHING2})
+
+
+def test_two_image_files_for_one_image_are_an_error(tmp_path):
+    folder = write_files(
+        tmp_path / "data",
+        {"calibration.txt": CALIBRATION, "matching1.txt": MATCHING1, "matching2.txt": MATCHING2},
+    )
+    for name in ("01.png", "1.png", "2.png", "2.jpg"):
+        iio.imwrite(folder / name, np.zeros((4, 6, 3), np.uint8))
+    with pytest.raises(DatasetFormatError, match=r"two files for image 1, 01\.png and 1\.png"):
+        load_sfm_dataset(folder)
+    (folder / "01.png").unlink()
+    # Of one number in .png and .jpg, the .png is used, as documented.
+    assert load_sfm_dataset(folder).image_files[1].name == "2.png"
+
+
+def test_a_pixel_far_outside_the_image_is_an_error(tmp_path):
+    # K's image is about 640 x 480: the bound is 10 * max(640, 480, 500, 510) = 6400 px
+    # from the principal point (320, 240).
+    far = "nFeatures: 1\n2 0 0 0 10 20 2 1e300 21\n"
+    with pytest.raises(
+        DatasetFormatError,
+        match=r"matching1\.txt, line 2: pixel \(1e\+300, 21\) of image 2 is more than 6400 px "
+        r"from the principal point \(320, 240\)",
+    ):
+        small_dataset(tmp_path, **{"matching1.txt": far})
+    with pytest.raises(DatasetFormatError, match=r"line 2: pixel \(10, -6161\) of image 1"):
+        small_dataset(tmp_path / "v", **{"matching1.txt": "nFeatures: 1\n2 0 0 0 10 -6161 2 1 2\n"})
+    # Well outside the image but within the bound: a feature, kept.
+    near = "nFeatures: 1\n2 0 0 0 -6000 6600 2 6720 -6100\n"
+    ds = small_dataset(tmp_path / "ok", **{"matching1.txt": near})
+    np.testing.assert_array_equal(ds.obs_uv[:2], [[-6000, 6600], [6720, -6100]])
+
+
+def test_duplicate_rows_become_one_track_with_a_warning(tmp_path):
+    # Line 5 repeats line 2 exactly (10 and 10.0 are one number); line 6 differs in one
+    # pixel and stays.
+    text = (
+        "nFeatures: 5\n"
+        "3 255 0 0 10 20 2 11 21 3 12 22\n"
+        "2 0 255 0 30 40 3 31 41\n"
+        "\n"
+        "2 0 0 255 50 60 2 51 61\n"
+        "3 255 0 0 10.0 20 2 11 21 3 12 22 \n"
+        "3 255 0 0 10 20 2 11 21 3 12 23\n"
+    )
+    with pytest.warns(
+        UserWarning,
+        match=r"matching1\.txt: dropped 1 duplicate row \(the same track written twice; kept "
+        r"once\): line 6 repeats line 2$",
+    ) as record:
+        ds = small_dataset(tmp_path, **{"matching1.txt": text})
+    assert len(record) == 1  # the header's 5 counts the rows as written: no other warning
+    np.testing.assert_array_equal(ds.row_image, [1, 1, 1, 1, 2])
+    np.testing.assert_array_equal(ds.row_line, [2, 3, 5, 7, 2])
+    x1, x2, rows = ds.pair(1, 2)
+    np.testing.assert_array_equal(rows, [0, 2, 3])
+
+
+CALIBRATION_VALUES = {
+    "all zero": (
+        "0 0 0\n0 0 0\n0 0 0\n",
+        r"line 1: the focal length fx = K\[0, 0\] must be positive, got 0",
+    ),
+    "negative fx": ("-500 0 320\n0 510 240\n0 0 1\n", r"line 1: .*fx .*positive, got -500"),
+    "zero fy (singular)": ("500 0 320\n0 0 240\n0 0 1\n", r"line 2: the focal length fy .*got 0"),
+    "negative fy": ("500 0 320\n0 -510 240\n0 0 1\n", r"line 2: .*fy .*positive, got -510"),
+    "skew": (
+        "500 2 320\n0 510 240\n0 0 1\n",
+        r"line 1: the skew K\[0, 1\] must be 0 .*PINHOLE.*got 2",
+    ),
+    "lower entry": ("500 0 320\n1 510 240\n0 0 1\n", r"line 2: K\[1, 0\] must be 0, got 1"),
+    "last row scaled": (
+        "500 0 320\n0 510 240\n0 0 2\n",
+        r"line 3: the last row of K must be 0 0 1, got 0 0 2",
+    ),
+    "last row not 0 0": (
+        "500 0 320\n0 510 240\n0.1 0 1\n",
+        r"line 3: .*must be 0 0 1, got 0.1 0 1",
+    ),
+}
+
+
+@pytest.mark.parametrize(
+    "text, message", CALIBRATION_VALUES.values(), ids=CALIBRATION_VALUES.keys()
+)
+def test_calibration_must_be_a_pinhole_k(tmp_path, text, message):
+    with pytest.raises(DatasetFormatError, match=r"calibration\.txt, " + message):
+        small_dataset(tmp_path, **{"calibration.txt": text})
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # imageio tries its plugins
+def test_an_unreadable_image_names_its_file(tmp_path):
+    folder = write_files(
+        tmp_path / "data",
+        {"calibration.txt": CALIBRATION, "matching1.txt": MATCHING1, "matching2.txt": MATCHING2},
+    )
+    iio.imwrite(folder / "1.png", np.random.default_rng(0).integers(0, 256, (40, 60, 3), np.uint8))
+    data = (folder / "1.png").read_bytes()
+    (folder / "1.png").write_bytes(data[: len(data) // 2])  # truncated
+    (folder / "2.jpg").write_bytes(b"not an image")
+    ds = load_sfm_dataset(folder)
+    with pytest.raises(
+        DatasetFormatError, match=r"1\.png: cannot be read as an image: .*truncated"
+    ):
+        ds.load_image(1)
+    with pytest.raises(DatasetFormatError, match=r"2\.jpg: cannot be read as an image"):
+        ds.load_image(2)
 
 
 def test_header_count_mismatch_warns(tmp_path):

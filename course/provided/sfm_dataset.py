@@ -23,14 +23,46 @@ A malformed file raises :class:`DatasetFormatError` (a ``ValueError``) whose mes
 the file and the 1-based line and says what is wrong. A header count that differs from
 the number of rows only gives a warning (``warnings.warn``), because it does no harm.
 
+What is checked beyond the syntax, so that a bad file fails at once, in one line, with
+its name, rather than as a wrong result or an exhausted memory later:
+
+- ``calibration.txt``: ``K`` must be a pinhole matrix, ``[[fx, 0, cx], [0, fy, cy],
+  [0, 0, 1]]`` with ``fx > 0`` and ``fy > 0``: its last row exactly ``0 0 1``,
+  ``K[1, 0] = 0`` and no skew (``K[0, 1] = 0``; the outputs' COLMAP ``PINHOLE`` camera
+  has none). An all-zero or singular ``K`` fails here.
+- Image ids. Without ``n_images``, an image id must be at most ``max(number of matching
+  files + 1, highest image file number present)``: ``matching1.txt ...
+  matching{N-1}.txt`` describe ``N`` images, and an image file names one more. With
+  ``n_images``, an id must be at most ``n_images``. An image file's number must itself
+  be at most ``number of matching files + 1 + number of image files`` (a stray
+  ``1000000.png`` would otherwise make a million images); with ``n_images``, files
+  beyond it are ignored. So the arrays, ``image_files`` included, grow with the files'
+  contents, never with the size of a number in them.
+- Pixels. A pixel coordinate more than ``10 * S`` from the principal point, in ``u`` or
+  in ``v``, is an error: ``S = max(2 |cx|, 2 |cy|, fx, fy)`` estimates the image size
+  from ``K`` (``2 cx`` and ``2 cy`` are about the width and height; the focal lengths
+  stand in when the principal point sits near a corner). Such a pixel is no feature of
+  this camera but a broken number (``1e300``).
+- One file per image number: ``matching2.txt`` beside ``matching02.txt`` (or
+  ``Matching2.txt``), or ``1.png`` beside ``01.png``, is an error naming both. (Of
+  ``1.png``, ``1.jpg`` and ``1.jpeg``, the first present is used, as documented below.)
+- Duplicate rows. A row that repeats an earlier row of its file exactly (the same
+  colour and the same observations, compared as numbers) is the same track written
+  twice: it is dropped, so that it becomes one point, not two, and a warning
+  (``warnings.warn``) names the file and the lines dropped. ``row_line`` keeps the line
+  of the row kept.
+
 Public API
 ----------
 ``DatasetFormatError(ValueError)``
     raised for a malformed or missing dataset file.
 ``load_sfm_dataset(folder, *, n_images=None) -> SfMDataset``
     read a dataset folder. The number of images is the largest of (number of matching
-    files + 1), the highest image id seen and the highest image file present; pass
-    ``n_images`` to fix it, and an image id beyond it is then an error.
+    files + 1), the highest image id seen and the highest image file present (an image
+    id beyond the first and the last is an error, see above); pass ``n_images`` to fix
+    it, and an image id beyond it is then an error.
+``read_image(path) -> (H, W, 3) uint8``
+    read an image file; an unreadable one raises :class:`DatasetFormatError` naming it.
 ``SfMDataset``
     the tracks as flat arrays, one entry per row and one per observation (a row with
     ``n = 3`` gives 3 observations: its own ``u v`` in image ``I`` and its two triples).
@@ -39,7 +71,8 @@ Public API
     row by row, the row's own observation first, then its triples in file order.
     Methods: ``pair(i, j) -> (x_i (M, 2), x_j (M, 2), rows (M,))`` the correspondences
     between two images; ``pairs() -> [(i, j), ...]`` the image pairs with at least one
-    match; ``load_image(i) -> (H, W, 3) uint8``.
+    match (counted sparsely: memory grows with the observations, not with
+    ``rows x n_images``); ``load_image(i) -> (H, W, 3) uint8``.
 ``write_sfm_dataset(folder, K, rows, *, n_images=None) -> None``
     write ``calibration.txt`` and ``matching1.txt ... matching{N-1}.txt``.
 """
@@ -55,12 +88,20 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DatasetFormatError", "SfMDataset", "load_sfm_dataset", "write_sfm_dataset"]
+__all__ = [
+    "DatasetFormatError",
+    "SfMDataset",
+    "load_sfm_dataset",
+    "read_image",
+    "write_sfm_dataset",
+]
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 _HEADER = re.compile(r"^nFeatures\s*:\s*([+-]?\d+)$", re.IGNORECASE)
 _MATCHING = re.compile(r"^matching(\d+)\.txt$", re.IGNORECASE)
 _IMAGE = re.compile(r"^(\d+)\.(png|jpe?g)$", re.IGNORECASE)
+# A pixel may lie at most this many image sizes from the principal point (module docstring).
+PIXEL_BOUND_IMAGE_SIZES = 10
 
 
 class DatasetFormatError(ValueError):
@@ -158,34 +199,69 @@ class SfMDataset:
         return self.obs_uv[in_i[a]].copy(), self.obs_uv[in_j[b]].copy(), rows
 
     def pairs(self) -> list[tuple[int, int]]:
-        """Every image pair ``(i, j)``, ``i < j``, with at least one match, sorted."""
-        visible = np.zeros((self.n_rows, self.n_images), dtype=np.int64)
-        visible[self.obs_row, self.obs_image - 1] = 1
-        shared = visible.T @ visible  # shared[i-1, j-1] = number of rows seen in both
-        i, j = np.nonzero(np.triu(shared, k=1))
+        """Every image pair ``(i, j)``, ``i < j``, with at least one match, sorted.
+
+        The visibility matrix is sparse (one entry per observation), so memory grows with
+        the observations and the pairs found, not with ``rows x n_images``.
+        """
+        from scipy import sparse
+
+        if len(self.obs_row) == 0:
+            return []
+        visible = sparse.csr_matrix(
+            (np.ones(len(self.obs_row), dtype=np.int64), (self.obs_row, self.obs_image - 1)),
+            shape=(self.n_rows, self.n_images),
+        )
+        shared = sparse.triu(visible.T @ visible, k=1).tocoo()  # rows seen in both images
+        keep = shared.data > 0
+        order = np.lexsort((shared.col[keep], shared.row[keep]))
+        i, j = shared.row[keep][order], shared.col[keep][order]
         return [(int(a) + 1, int(b) + 1) for a, b in zip(i, j, strict=True)]
 
     def load_image(self, i: int) -> np.ndarray:
-        """Image ``i`` (1-based) as an (H, W, 3) uint8 RGB array, read with imageio."""
+        """Image ``i`` (1-based) as an (H, W, 3) uint8 RGB array (:func:`read_image`)."""
         i = self._check_image_id(i, "i")
         path = self.image_files[i - 1]
         if path is None:
             names = ", ".join(f"{i}{ext}" for ext in IMAGE_EXTENSIONS)
             raise FileNotFoundError(f"image {i} is not in {self.folder} (looked for {names})")
-        import imageio.v3 as iio
+        return read_image(path)
 
+
+def _first_line(error: BaseException) -> str:
+    """The first line of an exception's message (or its type when it has none)."""
+    return (str(error).strip().splitlines() or [type(error).__name__])[0]
+
+
+def read_image(path) -> np.ndarray:
+    """An image file as an (H, W, 3) uint8 RGB array, read with imageio.
+
+    Grey images are repeated into three channels, alpha is dropped and 16-bit pixels are
+    scaled to 8 bits. Raises :class:`DatasetFormatError` naming the file when it cannot
+    be read (a truncated or corrupt file, an unknown format) or is not an RGB image.
+    """
+    import imageio.v3 as iio
+
+    path = Path(path)
+    try:
         image = np.asarray(iio.imread(path))
-        if image.ndim == 2:
-            image = np.repeat(image[:, :, None], 3, axis=2)
-        if image.ndim != 3 or image.shape[2] not in (3, 4):
-            raise DatasetFormatError(f"{path}: expected an RGB image, got shape {image.shape}")
-        image = image[:, :, :3]
-        if image.dtype != np.uint8:
-            if image.dtype == np.uint16:
-                image = (image // 257).astype(np.uint8)
-            else:
-                raise DatasetFormatError(f"{path}: expected 8-bit pixels, got {image.dtype}")
-        return np.ascontiguousarray(image)
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError, SyntaxError, EOFError) as error:  # what decoders raise
+        raise DatasetFormatError(
+            f"{path}: cannot be read as an image: {_first_line(error)}"
+        ) from None
+    if image.ndim == 2:
+        image = np.repeat(image[:, :, None], 3, axis=2)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise DatasetFormatError(f"{path}: expected an RGB image, got shape {image.shape}")
+    image = image[:, :, :3]
+    if image.dtype != np.uint8:
+        if image.dtype == np.uint16:
+            image = (image // 257).astype(np.uint8)
+        else:
+            raise DatasetFormatError(f"{path}: expected 8-bit pixels, got {image.dtype}")
+    return np.ascontiguousarray(image)
 
 
 # ----------------------------------------------------------------------------- reading
@@ -200,11 +276,16 @@ def _read_lines(path: Path) -> list[str]:
 
 
 def load_calibration(path) -> np.ndarray:
-    """Read a 3x3 ``K`` from ``calibration.txt`` (spaces or commas between values)."""
+    """Read a 3x3 ``K`` from ``calibration.txt`` (spaces or commas between values).
+
+    ``K`` must be a pinhole matrix (see the module docstring): ``fx > 0``, ``fy > 0``,
+    ``K[0, 1] = K[1, 0] = 0`` and the last row ``0 0 1``; else :class:`DatasetFormatError`
+    naming the file and the line.
+    """
     path = Path(path)
     if not path.is_file():
         raise DatasetFormatError(f"{path}: calibration file is missing")
-    rows = []
+    rows, numbers = [], []
     for number, line in enumerate(_read_lines(path), start=1):
         tokens = line.replace(",", " ").replace(";", " ").replace("[", " ").replace("]", " ")
         tokens = tokens.split()
@@ -223,9 +304,44 @@ def load_calibration(path) -> np.ndarray:
         if not all(math.isfinite(v) for v in values):
             raise DatasetFormatError(f"{path}, line {number}: calibration value is not finite")
         rows.append(values)
+        numbers.append(number)
     if len(rows) != 3:
         raise DatasetFormatError(f"{path}: calibration must be 3x3, found {len(rows)} rows")
-    return np.array(rows, dtype=np.float64)
+    K = np.array(rows, dtype=np.float64)
+    _check_pinhole(K, path, numbers)
+    return K
+
+
+def _check_pinhole(K: np.ndarray, path: Path, numbers: list[int]) -> None:
+    """Raise :class:`DatasetFormatError` unless ``K`` is ``[[fx, 0, cx], [0, fy, cy],
+    [0, 0, 1]]`` with positive focal lengths; ``numbers`` are the lines of its rows."""
+    where = [f"{path}, line {n}" for n in numbers]
+    if not K[0, 0] > 0:
+        raise DatasetFormatError(
+            f"{where[0]}: the focal length fx = K[0, 0] must be positive, got {K[0, 0]:g}"
+        )
+    if K[0, 1] != 0:
+        raise DatasetFormatError(
+            f"{where[0]}: the skew K[0, 1] must be 0 (the outputs' COLMAP PINHOLE camera has "
+            f"none), got {K[0, 1]:g}"
+        )
+    if K[1, 0] != 0:
+        raise DatasetFormatError(f"{where[1]}: K[1, 0] must be 0, got {K[1, 0]:g}")
+    if not K[1, 1] > 0:
+        raise DatasetFormatError(
+            f"{where[1]}: the focal length fy = K[1, 1] must be positive, got {K[1, 1]:g}"
+        )
+    if not np.array_equal(K[2], [0.0, 0.0, 1.0]):
+        shown = " ".join(f"{v:g}" for v in K[2])
+        raise DatasetFormatError(f"{where[2]}: the last row of K must be 0 0 1, got {shown}")
+
+
+def pixel_bound(K: np.ndarray) -> float:
+    """How far (in ``u`` or in ``v``) a pixel may lie from the principal point of ``K``:
+    ``10 * max(2 |cx|, 2 |cy|, fx, fy)``, ten times an estimate of the image size."""
+    K = np.asarray(K, dtype=np.float64)
+    size = max(2 * abs(K[0, 2]), 2 * abs(K[1, 2]), abs(K[0, 0]), abs(K[1, 1]))
+    return PIXEL_BOUND_IMAGE_SIZES * float(size)
 
 
 def _parse_int(token: str, path: Path, number: int, what: str) -> int:
@@ -240,15 +356,28 @@ def _parse_int(token: str, path: Path, number: int, what: str) -> int:
     return int(value)
 
 
-def parse_matching_file(path, image_id: int, n_images: int | None = None) -> dict:
+def parse_matching_file(
+    path,
+    image_id: int,
+    n_images: int | None = None,
+    *,
+    K: np.ndarray | None = None,
+    bound_reason: str | None = None,
+) -> dict:
     """Parse one ``matching{image_id}.txt``; see the module docstring for the format.
 
     Returns a dict of arrays: ``color`` (R, 3) uint8, ``line`` (R,) int, ``counts`` (R,)
     int (observations per row, ``n``), ``obs_image`` (O,) int and ``obs_uv`` (O, 2), with
     the observations row by row (the row's own first). ``n_images``, when given, bounds
-    the image ids. Raises :class:`DatasetFormatError` naming the file and line.
+    the image ids (``bound_reason``, when given, says where that bound comes from);
+    ``K``, when given, bounds the pixels (:func:`pixel_bound`). A row that repeats an
+    earlier row exactly is dropped with a warning. Raises :class:`DatasetFormatError`
+    naming the file and line.
     """
     path = Path(path)
+    if K is not None:
+        limit = pixel_bound(K)
+        centre = (float(K[0, 2]), float(K[1, 2]))
     lines = _read_lines(path)
     numbered = [(k, line.strip()) for k, line in enumerate(lines, start=1) if line.strip()]
     if not numbered:
@@ -259,11 +388,16 @@ def parse_matching_file(path, image_id: int, n_images: int | None = None) -> dic
         raise DatasetFormatError(
             f"{path}, line {header_line}: expected the header 'nFeatures: M', got {header[:40]!r}"
         )
-    declared = int(match.group(1))
+    try:
+        declared = int(match.group(1))
+    except ValueError:  # more digits than Python converts
+        declared = -1 if match.group(1).startswith("-") else math.inf
     if declared < 0:
         raise DatasetFormatError(f"{path}, line {header_line}: negative feature count {declared}")
 
     colors, line_numbers, counts, obs_image, obs_uv = [], [], [], [], []
+    seen: dict[tuple, int] = {}  # a row's values -> the line of its first occurrence
+    duplicates: list[tuple[int, int]] = []  # (line dropped, line it repeats)
     for number, line in numbered[1:]:
         tokens = line.split()
         n = _parse_int(tokens[0], path, number, "the observation count n")
@@ -293,6 +427,7 @@ def parse_matching_file(path, image_id: int, n_images: int | None = None) -> dic
             if n_images is not None and j > n_images:
                 raise DatasetFormatError(
                     f"{path}, line {number}: image id {j} is beyond the {n_images} images"
+                    + (f" ({bound_reason})" if bound_reason else "")
                 )
         if len(set(ids)) != len(ids):
             repeated = sorted({j for j in ids if ids.count(j) > 1})
@@ -311,15 +446,40 @@ def parse_matching_file(path, image_id: int, n_images: int | None = None) -> dic
             ) from None
         if not all(math.isfinite(v) for v in uv):
             raise DatasetFormatError(f"{path}, line {number}: pixel coordinate is not finite")
+        if K is not None:
+            for k, j in enumerate(ids):
+                u, v = uv[2 * k], uv[2 * k + 1]
+                if abs(u - centre[0]) > limit or abs(v - centre[1]) > limit:
+                    raise DatasetFormatError(
+                        f"{path}, line {number}: pixel ({u:g}, {v:g}) of image {j} is more "
+                        f"than {limit:g} px from the principal point ({centre[0]:g}, "
+                        f"{centre[1]:g}), {PIXEL_BOUND_IMAGE_SIZES} image sizes: not a pixel "
+                        "of this camera"
+                    )
+        key = (tuple(color), tuple(ids), tuple(uv))
+        if key in seen:
+            duplicates.append((number, seen[key]))
+            continue
+        seen[key] = number
         colors.append(color)
         line_numbers.append(number)
         counts.append(n)
         obs_image.extend(ids)
         obs_uv.extend(uv)
 
-    if declared != len(counts):
+    n_rows = len(counts) + len(duplicates)
+    if declared != n_rows:
         warnings.warn(
-            f"{path}: header says nFeatures: {declared} but the file has {len(counts)} rows",
+            f"{path}: header says nFeatures: {declared} but the file has {n_rows} rows",
+            stacklevel=3,
+        )
+    if duplicates:
+        shown = ", ".join(f"line {a} repeats line {b}" for a, b in duplicates[:5])
+        more = f" and {len(duplicates) - 5} more" if len(duplicates) > 5 else ""
+        warnings.warn(
+            f"{path}: dropped {len(duplicates)} duplicate row"
+            f"{'s' if len(duplicates) > 1 else ''} (the same track written twice; kept "
+            f"once): {shown}{more}",
             stacklevel=3,
         )
     return {
@@ -340,16 +500,48 @@ def _is_float(token: str) -> bool:
 
 
 def _find_images(folder: Path) -> dict[int, Path]:
+    """The image files ``{number: path}`` of ``folder``: .png before .jpg before .jpeg
+    for one number; two files of one number and one extension (``1.png`` and ``01.png``)
+    raise :class:`DatasetFormatError` naming both."""
     found: dict[int, Path] = {}
     for path in sorted(folder.iterdir()):
         match = _IMAGE.match(path.name)
         if match and path.is_file():
             # Prefer .png over .jpg over .jpeg when several exist for one id.
             i = int(match.group(1))
-            rank = IMAGE_EXTENSIONS.index("." + match.group(2).lower())
-            if i not in found or rank < IMAGE_EXTENSIONS.index(found[i].suffix.lower()):
-                found[i] = path
+            rank = IMAGE_EXTENSIONS.index(_extension(match.group(2)))
+            if i in found:
+                other = IMAGE_EXTENSIONS.index(_extension(found[i].suffix[1:]))
+                if rank == other:
+                    raise DatasetFormatError(
+                        f"{folder}: two files for image {i}, {found[i].name} and {path.name}: "
+                        "keep one"
+                    )
+                if rank > other:
+                    continue
+            found[i] = path
     return found
+
+
+def _extension(text: str) -> str:
+    return "." + text.lower()
+
+
+def _find_matching_files(folder: Path) -> dict[int, Path]:
+    """``{I: path}`` of the files ``matchingI.txt`` of ``folder``; two files for one ``I``
+    (``matching2.txt`` and ``matching02.txt``) raise :class:`DatasetFormatError`."""
+    matching: dict[int, Path] = {}
+    for path in sorted(folder.iterdir()):
+        match = _MATCHING.match(path.name)
+        if match and path.is_file():
+            i = int(match.group(1))
+            if i in matching:
+                raise DatasetFormatError(
+                    f"{folder}: two matching files for image {i}, {matching[i].name} and "
+                    f"{path.name}: keep one"
+                )
+            matching[i] = path
+    return matching
 
 
 def load_sfm_dataset(folder, *, n_images: int | None = None) -> SfMDataset:
@@ -357,23 +549,25 @@ def load_sfm_dataset(folder, *, n_images: int | None = None) -> SfMDataset:
 
     Args:
         folder: the folder holding ``calibration.txt`` and ``matching*.txt``.
-        n_images: the number of images, when known; by default it is the largest of
-            (number of matching files + 1), the highest image id seen and the highest
-            image file present.
+        n_images: the number of images, when known; by default it is the larger of
+            (number of matching files + 1) and the highest image file present, and an
+            image id beyond it is an error.
 
     Raises:
         DatasetFormatError: a missing folder, calibration or matching file, a gap in the
-            numbering of the matching files, or a malformed line (file and line named).
+            numbering of the matching files, two files for one image number, a
+            calibration that is no pinhole ``K``, or a malformed line (file and line
+            named); see the module docstring for the bounds on image ids and pixels.
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise DatasetFormatError(f"{folder}: dataset folder does not exist")
+    if n_images is not None and (
+        isinstance(n_images, bool) or not isinstance(n_images, (int, np.integer))
+    ):
+        raise ValueError(f"n_images must be an integer, got {n_images!r}")
     K = load_calibration(folder / "calibration.txt")
-    matching = {}
-    for path in folder.iterdir():
-        match = _MATCHING.match(path.name)
-        if match and path.is_file():
-            matching[int(match.group(1))] = path
+    matching = _find_matching_files(folder)
     if not matching:
         raise DatasetFormatError(f"{folder}: no matching files (matching1.txt, ...) found")
     n_files = max(matching)
@@ -389,16 +583,38 @@ def load_sfm_dataset(folder, *, n_images: int | None = None) -> SfMDataset:
             f"matching{n_files}.txt, so at least {n_files + 1} images"
         )
 
-    parsed = [parse_matching_file(matching[i], i, n_images) for i in range(1, n_files + 1)]
+    images = _find_images(folder)
+    reason = None
+    if n_images is None:
+        # The bounds of the module docstring: an image file's number at most
+        # n_files + 1 + (number of image files), an image id at most the larger of
+        # n_files + 1 and the highest image file's number.
+        most = n_files + 1 + len(images)
+        for i, path in sorted(images.items()):
+            if i > most:
+                raise DatasetFormatError(
+                    f"{path}: image number {i} is far beyond the dataset's images (matching "
+                    f"files up to matching{n_files}.txt and {len(images)} image files allow "
+                    f"at most {most}); rename or remove it"
+                )
+        highest_file = max(images, default=0)
+        n_images = max(n_files + 1, highest_file)
+        reason = f"matching files up to matching{n_files}.txt" + (
+            f" and image files up to {images[highest_file].name}"
+            if highest_file > n_files + 1
+            else ""
+        )
+    else:
+        images = {i: path for i, path in images.items() if i <= n_images}
+    parsed = [
+        parse_matching_file(matching[i], i, n_images, K=K, bound_reason=reason)
+        for i in range(1, n_files + 1)
+    ]
     counts = np.concatenate([p["counts"] for p in parsed])
     row_image = np.concatenate(
         [np.full(len(p["counts"]), i, dtype=np.int64) for i, p in enumerate(parsed, start=1)]
     )
     obs_image = np.concatenate([p["obs_image"] for p in parsed])
-    images = _find_images(folder)
-    if n_images is None:
-        highest_id = int(obs_image.max()) if len(obs_image) else 0
-        n_images = max(n_files + 1, highest_id, max(images, default=0))
     image_files = tuple(images.get(i) for i in range(1, n_images + 1))
     return SfMDataset(
         folder=folder,
