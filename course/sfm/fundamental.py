@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from course.provided.checks import check_array, check_same_length
+from course.provided.checks import check_array, check_nonzero, check_same_length
 from course.provided.geometry import to_homogeneous
 
 
@@ -38,7 +38,9 @@ def normalize_points(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         homogeneous pixels to them, ``[x_n, 1]^T = T [x, 1]^T``.
 
     Raises:
-        ValueError: if ``x`` is not (N, 2), holds NaN, or all its points coincide.
+        ValueError: if ``x`` is not (N, 2), holds NaN or infinite values, is not real
+        numbers (numeric strings and complex values are refused), or all its points
+        coincide.
     """
     # Hint: validate with check_array(x, "x", (None, 2), min_rows=1) from course.provided.checks.
     raise NotImplementedError("normalize_points in course/sfm/fundamental.py is not implemented yet")
@@ -56,9 +58,9 @@ def estimate_fundamental_matrix(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
         on the normalised points).
 
     Raises:
-        ValueError: on bad shapes, fewer than 8 correspondences, NaN, or a degenerate
-        configuration that does not determine F (e.g. repeated points, all points on a
-        plane seen by both cameras).
+        ValueError: on bad shapes, fewer than 8 correspondences, NaN, values that are not
+        real numbers (numeric strings, complex), or a degenerate configuration that does
+        not determine F (e.g. repeated points, all points on a plane seen by both cameras).
 
     Steps: normalise each image's points, build one linear equation per correspondence,
     take the least-squares null vector, enforce rank 2, undo the normalisation.
@@ -79,7 +81,8 @@ def epipolar_lines(F: np.ndarray, x1: np.ndarray) -> np.ndarray:
         the line.
 
     Raises:
-        ValueError: on bad shapes or NaN, or for a point at the epipole (no line).
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), an all-zero ``F``, or for a point at the epipole (no line).
     """
     raise NotImplementedError("epipolar_lines in course/sfm/fundamental.py is not implemented yet")
 
@@ -100,6 +103,7 @@ def sampson_distance(F: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarra
         (N,) distances in pixels, invariant to the scale and sign of F.
 
     Raises:
-        ValueError: on bad shapes or NaN.
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), or an all-zero ``F`` (no distance is defined).
     """
     raise NotImplementedError("sampson_distance in course/sfm/fundamental.py is not implemented yet")

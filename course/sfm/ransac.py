@@ -22,7 +22,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from course.provided.checks import check_array, check_rng, check_same_length
+from course.provided.checks import (
+    check_array,
+    check_positive_finite,
+    check_positive_int,
+    check_probability,
+    check_rng,
+    check_same_length,
+)
 
 from .fundamental import estimate_fundamental_matrix, sampson_distance
 
@@ -64,10 +71,11 @@ def get_inliers_ransac(
         threshold: largest Sampson distance in pixels of an inlier. With Gaussian pixel
             noise of std sigma the Sampson distance of a true match is about |N(0, sigma)|,
             so 3 px keeps 99.7% of the true matches at sigma = 1 px.
-        max_iters: the most random samples drawn.
+        max_iters: the most random samples drawn, an integer >= 1.
         rng: a numpy Generator, a seed, or None for a fresh generator.
         confidence: stop early once an all-inlier sample has been drawn with this
-            probability, given the inlier ratio of the best hypothesis so far.
+            probability, given the inlier ratio of the best hypothesis so far; strictly
+            between 0 and 1.
 
     Returns:
         ``(F, inliers)``: F (3, 3), rank 2, unit norm, refit on all the inliers (F is
@@ -75,7 +83,12 @@ def get_inliers_ransac(
         ``inliers`` (N,) bool.
 
     Raises:
-        ValueError: on bad shapes, fewer than 8 correspondences, a threshold that is not
-        positive, or when no sample has 8 inliers.
+        ValueError: on bad shapes, fewer than 8 correspondences, NaN, values that are not
+        real numbers (numeric strings, complex), a ``threshold`` that is not a finite
+        number > 0, a ``max_iters`` that is not an integer >= 1 (a bool or a float such as
+        2.0 is refused), a ``confidence`` not strictly between 0 and 1 (or NaN), an
+        ``rng`` that is none of the three, or when no sample has 8 inliers.
     """
+    # Hint: check_positive_finite, check_positive_int and check_probability in
+    # course.provided.checks validate the options with the course's wording.
     raise NotImplementedError("get_inliers_ransac in course/sfm/ransac.py is not implemented yet")

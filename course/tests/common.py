@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
-from course.grader import GradingFailure
+from course.grader import GradingFailure, expect_value_error
 
 
 def as_array(value, name: str, shape: tuple) -> np.ndarray:
@@ -21,6 +23,27 @@ def as_array(value, name: str, shape: tuple) -> np.ndarray:
     if not np.issubdtype(array.dtype, np.number) and array.dtype != bool:
         raise GradingFailure(f"{name} should be numeric, got dtype {array.dtype}")
     return array
+
+
+def expect_refusal(function, *args, name: str, case: str, **kwargs) -> str:
+    """Fail unless ``function(*args, **kwargs)`` raises ``ValueError`` with a message that
+    names the argument ``name`` (as a whole word); return the message.
+
+    ``case`` describes the bad input for the student, as for ``expect_value_error``.
+    """
+    message = expect_value_error(function, *args, case=case, **kwargs)
+    if not re.search(rf"\b{re.escape(name)}\b", message):
+        function_name = getattr(function, "__name__", "the function")
+        raise GradingFailure(
+            f"{function_name} with {case} raised ValueError({message!r}); the message should "
+            f"name the argument {name}"
+        )
+    return message
+
+
+def as_strings(array) -> np.ndarray:
+    """``array`` as numeric strings, e.g. ``[["1.5", "2.0"]]``: not an array of numbers."""
+    return np.asarray(array).astype(str)
 
 
 def matrix_distance_up_to_scale(A: np.ndarray, B: np.ndarray) -> float:

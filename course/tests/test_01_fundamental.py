@@ -11,7 +11,13 @@ from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.geometry import to_homogeneous
 from data_synthetic.scenes import case_rng, random_intrinsics, sampson_error_px, two_view_problem
 
-from .common import as_array, describe, matrix_distance_up_to_scale
+from .common import (
+    as_array,
+    as_strings,
+    describe,
+    expect_refusal,
+    matrix_distance_up_to_scale,
+)
 
 fm = exercise("sfm.fundamental")
 points = pytest.mark.points
@@ -313,3 +319,27 @@ def test_sampson_distance_bad_input():
     x = np.zeros((5, 2))
     expect_value_error(fm.sampson_distance, np.eye(3), x, x[:4], case="x1 (5 rows), x2 (4 rows)")
     expect_value_error(fm.sampson_distance, np.eye(4), x, x, case="F of shape (4, 4)")
+
+
+# --- every function: values that are not real numbers, and an all-zero F -------------
+
+
+@points(1)
+def test_bad_values_are_refused_naming_the_argument():
+    problem = two_view_problem(20, seed=12)
+    x1, x2, F = problem.x1, problem.x2, problem.F
+    zero = np.zeros((3, 3))
+    cases = [
+        (fm.normalize_points, (as_strings(x1),), "x", "x as numeric strings"),
+        (fm.normalize_points, (x1 + 1j,), "x", "x of complex numbers"),
+        (fm.estimate_fundamental_matrix, (as_strings(x1).tolist(), x2), "x1", "x1 as strings"),
+        (fm.estimate_fundamental_matrix, (x1, x2 + 0.5j), "x2", "x2 of complex numbers"),
+        (fm.epipolar_lines, (zero, x1), "F", "an all-zero F"),
+        (fm.epipolar_lines, (as_strings(F), x1), "F", "F as numeric strings"),
+        (fm.epipolar_lines, (F, x1 - 2j), "x1", "x1 of complex numbers"),
+        (fm.sampson_distance, (zero, x1, x2), "F", "an all-zero F"),
+        (fm.sampson_distance, (F + 1j, x1, x2), "F", "F of complex numbers"),
+        (fm.sampson_distance, (F, x1, as_strings(x2)), "x2", "x2 as numeric strings"),
+    ]
+    for function, args, name, case in cases:
+        expect_refusal(function, *args, name=name, case=case)

@@ -11,7 +11,7 @@ from scipy import stats
 from course.grader import GradingFailure, earlier_module, exercise, expect_value_error
 from data_synthetic.scenes import case_rng, sampson_error_px, two_view_problem
 
-from .common import as_array, describe, matrix_distance_up_to_scale
+from .common import as_array, as_strings, describe, expect_refusal, matrix_distance_up_to_scale
 
 ransac = exercise("sfm.ransac")
 fm = earlier_module("sfm.fundamental")
@@ -174,3 +174,29 @@ def test_bad_input():
     expect_value_error(f, problem.x1[:7], problem.x2[:7], case="7 correspondences")
     expect_value_error(f, problem.x1, problem.x2[:10], case="x1 (20 rows), x2 (10 rows)")
     expect_value_error(f, problem.x1, problem.x2, threshold=0.0, case="threshold=0")
+
+
+@points(1)
+def test_bad_options_are_refused_naming_the_argument():
+    problem = two_view_problem(20, seed=41)
+    x1, x2 = problem.x1, problem.x2
+    cases = [
+        ({"threshold": np.nan}, "threshold", "threshold=nan"),
+        ({"threshold": np.inf}, "threshold", "threshold=inf"),
+        ({"threshold": -1.0}, "threshold", "threshold=-1"),
+        ({"threshold": "3"}, "threshold", 'threshold="3" (a string)'),
+        ({"max_iters": 0}, "max_iters", "max_iters=0"),
+        ({"max_iters": -5}, "max_iters", "max_iters=-5"),
+        ({"max_iters": 2.5}, "max_iters", "max_iters=2.5"),
+        ({"max_iters": 100.0}, "max_iters", "max_iters=100.0 (a float)"),
+        ({"max_iters": True}, "max_iters", "max_iters=True"),
+        ({"confidence": 0.0}, "confidence", "confidence=0"),
+        ({"confidence": 1.0}, "confidence", "confidence=1"),
+        ({"confidence": 1.5}, "confidence", "confidence=1.5"),
+        ({"confidence": np.nan}, "confidence", "confidence=nan"),
+    ]
+    for kwargs, name, case in cases:
+        expect_refusal(ransac.get_inliers_ransac, x1, x2, name=name, case=case, rng=0, **kwargs)
+    f = ransac.get_inliers_ransac
+    expect_refusal(f, as_strings(x1), x2, name="x1", case="x1 as numeric strings", rng=0)
+    expect_refusal(f, x1, x2 + 1j, name="x2", case="x2 of complex numbers", rng=0)

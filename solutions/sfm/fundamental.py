@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from course.provided.checks import check_array, check_same_length
+from course.provided.checks import check_array, check_nonzero, check_same_length
 from course.provided.geometry import to_homogeneous
 
 
@@ -35,7 +35,9 @@ def normalize_points(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         homogeneous pixels to them, ``[x_n, 1]^T = T [x, 1]^T``.
 
     Raises:
-        ValueError: if ``x`` is not (N, 2), holds NaN, or all its points coincide.
+        ValueError: if ``x`` is not (N, 2), holds NaN or infinite values, is not real
+        numbers (numeric strings and complex values are refused), or all its points
+        coincide.
     """
     # Hint: validate with check_array(x, "x", (None, 2), min_rows=1) from course.provided.checks.
     # BEGIN SOLUTION
@@ -62,9 +64,9 @@ def estimate_fundamental_matrix(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
         on the normalised points).
 
     Raises:
-        ValueError: on bad shapes, fewer than 8 correspondences, NaN, or a degenerate
-        configuration that does not determine F (e.g. repeated points, all points on a
-        plane seen by both cameras).
+        ValueError: on bad shapes, fewer than 8 correspondences, NaN, values that are not
+        real numbers (numeric strings, complex), or a degenerate configuration that does
+        not determine F (e.g. repeated points, all points on a plane seen by both cameras).
 
     Steps: normalise each image's points, build one linear equation per correspondence,
     take the least-squares null vector, enforce rank 2, undo the normalisation.
@@ -120,11 +122,13 @@ def epipolar_lines(F: np.ndarray, x1: np.ndarray) -> np.ndarray:
         the line.
 
     Raises:
-        ValueError: on bad shapes or NaN, or for a point at the epipole (no line).
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), an all-zero ``F``, or for a point at the epipole (no line).
     """
     # BEGIN SOLUTION
     F = check_array(F, "F", (3, 3))
     x1 = check_array(x1, "x1", (None, 2))
+    check_nonzero(F, "F")
     lines = to_homogeneous(x1) @ F.T
     norm = np.linalg.norm(lines[:, :2], axis=1, keepdims=True)
     if np.any(norm <= 1e-12 * np.linalg.norm(F)):
@@ -149,13 +153,15 @@ def sampson_distance(F: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarra
         (N,) distances in pixels, invariant to the scale and sign of F.
 
     Raises:
-        ValueError: on bad shapes or NaN.
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), or an all-zero ``F`` (no distance is defined).
     """
     # BEGIN SOLUTION
     F = check_array(F, "F", (3, 3))
     x1 = check_array(x1, "x1", (None, 2))
     x2 = check_array(x2, "x2", (None, 2))
     check_same_length(x1, x2, "x1", "x2")
+    check_nonzero(F, "F")
     h1, h2 = to_homogeneous(x1), to_homogeneous(x2)
     lines2 = h1 @ F.T  # F x1: epipolar lines in image 2
     lines1 = h2 @ F  # F^T x2: epipolar lines in image 1
