@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from course.provided.checks import check_array
+from course.provided.checks import check_array, check_intrinsics
 
 # W rotates by 90 degrees about z: U W V^T and U W^T V^T are the two rotations (H&Z 9.13).
 W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -50,7 +50,7 @@ def essential_matrix_from_fundamental_matrix(F: np.ndarray, K: np.ndarray) -> np
 
     Args:
         F: (3, 3) fundamental matrix, ``x2^T F x1 = 0``, any scale.
-        K: (3, 3) intrinsic matrix of both cameras (invertible).
+        K: (3, 3) intrinsic matrix of both cameras, invertible, last row ``(0, 0, 1)``.
 
     Returns:
         E (3, 3) with singular values exactly ``(1, 1, 0)`` and
@@ -59,8 +59,11 @@ def essential_matrix_from_fundamental_matrix(F: np.ndarray, K: np.ndarray) -> np
         ``K`` and ``F`` but not ``E``).
 
     Raises:
-        ValueError: on bad shapes or NaN, a singular ``K``, or an ``F`` of rank below 2.
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), a ``K`` that is all zeros, singular or whose last row is not
+        ``(0, 0, 1)``, or an ``F`` of rank below 2 (an all-zero ``F`` included).
     """
+    # Hint: check_intrinsics(K) from course.provided.checks validates an intrinsic matrix.
     raise NotImplementedError("essential_matrix_from_fundamental_matrix in course/sfm/essential.py is not implemented yet")
 
 
@@ -89,6 +92,7 @@ def extract_camera_pose(E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         order above. Each satisfies ``E ~ [t]x R`` with ``t = -R C``, up to scale.
 
     Raises:
-        ValueError: on a bad shape or NaN, or an ``E`` of rank below 2.
+        ValueError: on a bad shape, NaN, values that are not real numbers (numeric
+        strings, complex), or an ``E`` of rank below 2 (an all-zero ``E`` included).
     """
     raise NotImplementedError("extract_camera_pose in course/sfm/essential.py is not implemented yet")

@@ -28,7 +28,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from course.provided.checks import check_array, check_same_length
+from course.provided.checks import (
+    check_array,
+    check_intrinsics,
+    check_nonzero,
+    check_positive_int,
+    check_same_length,
+)
 
 
 def nonlinear_triangulation(
@@ -54,12 +60,12 @@ def nonlinear_triangulation(
     ``max_iters`` iterations.
 
     Args:
-        K: (3, 3) intrinsics of both cameras (last row ``[0, 0, 1]``).
+        K: (3, 3) intrinsics of both cameras, invertible, last row ``(0, 0, 1)``.
         C1, R1: pose of camera 1, centre (3,) and world-to-camera rotation (3, 3).
         C2, R2: pose of camera 2.
         x1, x2: (N, 2) pixels of the points in images 1 and 2, N >= 1.
         X0: (N, 3) the starting points, e.g. ``linear_triangulation``'s.
-        max_iters: the most iterations.
+        max_iters: the most iterations, an integer >= 1.
 
     Returns:
         X (N, 3), the refined world points. A start behind a camera is allowed (the
@@ -68,7 +74,10 @@ def nonlinear_triangulation(
         a camera's principal plane (depth 0, no projection) is returned unchanged.
 
     Raises:
-        ValueError: on bad shapes, NaN or infinite values, or ``max_iters < 1``.
+        ValueError: on bad shapes, NaN or infinite values, values that are not real
+        numbers (numeric strings, complex), a ``K`` that is all zeros, singular or whose
+        last row is not ``(0, 0, 1)``, an all-zero ``R1`` or ``R2``, or a ``max_iters``
+        that is not an integer >= 1 (a bool or a float such as 2.0 is refused).
     """
     # Hint: with p = K R (X - C), d(p1 / p3) / dX = (m1 - (p1 / p3) m3) / p3 for the rows m_i
     # of K R; np.linalg.solve solves a stack of 3x3 systems (N, 3, 3) at once.

@@ -32,7 +32,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from course.provided.checks import check_array, check_same_length
+from course.provided.checks import (
+    check_array,
+    check_intrinsics,
+    check_nonzero,
+    check_same_length,
+)
 from course.provided.geometry import projection_matrix
 
 
@@ -52,7 +57,7 @@ def linear_triangulation(
     the two agree to rounding.
 
     Args:
-        K: (3, 3) intrinsics of both cameras (invertible).
+        K: (3, 3) intrinsics of both cameras, invertible, last row ``(0, 0, 1)``.
         C1, C2: (3,) camera centres in the world; they must differ (a baseline).
         R1, R2: (3, 3) world-to-camera rotations, ``x ~ K R (X - C)``.
         x1, x2: (N, 2) matching pixels ``[u, v]`` in images 1 and 2, N >= 1.
@@ -63,8 +68,10 @@ def linear_triangulation(
         depth ``r3 (X - C)`` is then negative): the cheirality check needs to see it.
 
     Raises:
-        ValueError: on bad shapes or NaN, a singular ``K``, ``x1`` and ``x2`` of different
-        lengths, equal camera centres (no baseline: nothing can be triangulated), or a
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), a ``K`` that is all zeros, singular or whose last row is not
+        ``(0, 0, 1)``, an all-zero ``R1`` or ``R2``, ``x1`` and ``x2`` of different lengths,
+        equal camera centres (no baseline: nothing can be triangulated), or a
         correspondence whose rays are parallel (a point at infinity).
     """
     raise NotImplementedError("linear_triangulation in course/sfm/triangulation.py is not implemented yet")
@@ -92,8 +99,9 @@ def disambiguate_camera_pose(
         (points behind a camera included; drop them with their depths if needed).
 
     Raises:
-        ValueError: on bad or inconsistent shapes, NaN, no points, when no candidate has a
-        point in front of both cameras, or when two candidates tie for the most (the
-        data cannot decide).
+        ValueError: on bad or inconsistent shapes, NaN, values that are not real numbers
+        (numeric strings, complex), an all-zero rotation in ``Rs``, no points, when no
+        candidate has a point in front of both cameras, or when two candidates tie for the
+        most (the data cannot decide).
     """
     raise NotImplementedError("disambiguate_camera_pose in course/sfm/triangulation.py is not implemented yet")

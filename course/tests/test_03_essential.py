@@ -12,7 +12,7 @@ from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.geometry import skew
 from data_synthetic.scenes import case_rng, random_intrinsics, two_view_problem
 
-from .common import as_array, matrix_distance_up_to_scale
+from .common import as_array, as_strings, expect_refusal, matrix_distance_up_to_scale
 
 essential = exercise("sfm.essential")
 points = pytest.mark.points
@@ -359,3 +359,34 @@ def test_extract_camera_pose_bad_input():
     expect_value_error(f, with_nan, case="a NaN in E")
     expect_value_error(f, np.zeros((3, 3)), case="E = 0")
     expect_value_error(f, np.outer([1.0, 2.0, 3.0], [0.5, -1.0, 2.0]), case="an E of rank 1")
+
+
+# --- both functions: values that are not real numbers, and intrinsics that are not -----
+
+
+@points(1)
+def test_bad_values_are_refused_naming_the_argument():
+    problem = two_view_problem(20, seed=43)
+    F, K = problem.F, problem.K1
+    C, R = relative_pose(problem)
+    E = true_essential(C, R)
+    last_row_2 = K.copy()
+    last_row_2[2, 2] = 2.0
+    skewed_last_row = K.copy()
+    skewed_last_row[2, 0] = 0.01
+    rank_2 = K.copy()
+    rank_2[1] = K[0]  # last row (0, 0, 1), but two equal rows: singular
+    f = essential.essential_matrix_from_fundamental_matrix
+    cases = [
+        (f, (F, np.zeros((3, 3))), "K", "an all-zero K"),
+        (f, (F, last_row_2), "K", "a K with last row (0, 0, 2)"),
+        (f, (F, skewed_last_row), "K", "a K with last row (0.01, 0, 1)"),
+        (f, (F, rank_2), "K", "a singular K (two equal rows) with last row (0, 0, 1)"),
+        (f, (F, as_strings(K)), "K", "K as numeric strings"),
+        (f, (F * (1 + 1j), K), "F", "F of complex numbers"),
+        (f, (as_strings(F).tolist(), K), "F", "F as strings"),
+        (essential.extract_camera_pose, (as_strings(E),), "E", "E as numeric strings"),
+        (essential.extract_camera_pose, (E - 1j,), "E", "E of complex numbers"),
+    ]
+    for function, args, name, case in cases:
+        expect_refusal(function, *args, name=name, case=case)

@@ -12,7 +12,7 @@ from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.geometry import depth, project, projection_matrix, rotation_from_quaternion
 from data_synthetic.scenes import case_rng, random_pixels, two_view_problem
 
-from .common import as_array, describe
+from .common import as_array, as_strings, describe, expect_refusal
 
 triangulation = exercise("sfm.triangulation")
 points = pytest.mark.points
@@ -497,3 +497,53 @@ def point_in_front_of_both(C, R) -> np.ndarray:
     candidates = rng.normal(0.0, 5.0, (2000, 3))
     ok = (candidates[:, 2] > 0) & (depth(C, R, candidates) > 0)
     return candidates[np.argmax(ok)]
+
+
+# --- both functions: values that are not real numbers, intrinsics, all-zero rotations --
+
+
+@points(1)
+def test_bad_values_are_refused_naming_the_argument():
+    p = two_view_problem(10, seed=44)
+    K, C1, R1, C2, R2, x1, x2 = p.K1, p.C1, p.R1, p.C2, p.R2, p.x1, p.x2
+    last_row_2 = K.copy()
+    last_row_2[2, 2] = 2.0
+    rank_2 = K.copy()
+    rank_2[1] = K[0]
+    zero = np.zeros((3, 3))
+    f = triangulation.linear_triangulation
+    cases = [
+        ((zero, C1, R1, C2, R2, x1, x2), "K", "an all-zero K"),
+        ((last_row_2, C1, R1, C2, R2, x1, x2), "K", "a K with last row (0, 0, 2)"),
+        ((rank_2, C1, R1, C2, R2, x1, x2), "K", "a singular K with last row (0, 0, 1)"),
+        ((K, C1, zero, C2, R2, x1, x2), "R1", "an all-zero R1"),
+        ((K, C1, R1, C2, zero, x1, x2), "R2", "an all-zero R2"),
+        ((as_strings(K), C1, R1, C2, R2, x1, x2), "K", "K as numeric strings"),
+        ((K, as_strings(C1).tolist(), R1, C2, R2, x1, x2), "C1", "C1 as strings"),
+        ((K, C1, R1, C2, R2 + 1j, x1, x2), "R2", "R2 of complex numbers"),
+        ((K, C1, R1, C2, R2, x1 * (1 - 1j), x2), "x1", "x1 of complex numbers"),
+        ((K, C1, R1, C2, R2, x1, as_strings(x2)), "x2", "x2 as numeric strings"),
+    ]
+    for args, name, case in cases:
+        expect_refusal(f, *args, name=name, case=case)
+
+    K, C, R, X = relative_scene(two_view_problem(20, seed=45))
+    Cs, Rs = four_candidates(C, R)
+    x1, x2 = project(K, ORIGIN, IDENTITY, X), project(K, C, R, X)
+    Xs = np.stack(
+        [
+            grader_triangulation(K, ORIGIN, IDENTITY, c, r, x1, x2)
+            for c, r in zip(Cs, Rs, strict=True)
+        ]
+    )
+    zero_rotation = Rs.copy()
+    zero_rotation[2] = 0.0
+    f = triangulation.disambiguate_camera_pose
+    cases = [
+        ((Cs, zero_rotation, Xs), "Rs", "an all-zero rotation Rs[2]"),
+        ((as_strings(Cs), Rs, Xs), "Cs", "Cs as numeric strings"),
+        ((Cs, Rs + 1j, Xs), "Rs", "Rs of complex numbers"),
+        ((Cs, Rs, as_strings(Xs)), "Xs", "Xs as numeric strings"),
+    ]
+    for args, name, case in cases:
+        expect_refusal(f, *args, name=name, case=case)

@@ -17,7 +17,7 @@ from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.geometry import project
 from data_synthetic.scenes import case_rng, two_view_problem
 
-from .common import as_array, describe
+from .common import as_array, as_strings, describe, expect_refusal
 
 nt = exercise("sfm.nonlinear_triangulation")
 points = pytest.mark.points
@@ -330,3 +330,34 @@ def test_bad_input():
         bad = list(args)
         bad[position] = value
         expect_value_error(f, *bad, case=case)
+
+
+@points(1)
+def test_bad_values_are_refused_naming_the_argument():
+    p = two_view_problem(10, seed=46)
+    f = nt.nonlinear_triangulation
+    names = ("K", "C1", "R1", "C2", "R2", "x1", "x2", "X0")
+    args = dict(zip(names, (p.K1, p.C1, p.R1, p.C2, p.R2, p.x1, p.x2, dlt(p)), strict=True))
+    last_row_2 = p.K1.copy()
+    last_row_2[2, 2] = 2.0
+    rank_2 = p.K1.copy()
+    rank_2[1] = p.K1[0]
+    zero = np.zeros((3, 3))
+    cases = [
+        ({"K": zero}, "K", "an all-zero K"),
+        ({"K": last_row_2}, "K", "a K with last row (0, 0, 2)"),
+        ({"K": rank_2}, "K", "a singular K with last row (0, 0, 1)"),
+        ({"R1": zero}, "R1", "an all-zero R1"),
+        ({"R2": zero}, "R2", "an all-zero R2"),
+        ({"K": as_strings(p.K1)}, "K", "K as numeric strings"),
+        ({"C2": p.C2 + 1j}, "C2", "C2 of complex numbers"),
+        ({"x1": as_strings(p.x1).tolist()}, "x1", "x1 as strings"),
+        ({"X0": as_strings(args["X0"])}, "X0", "X0 as numeric strings"),
+        ({"max_iters": 0}, "max_iters", "max_iters=0"),
+        ({"max_iters": -3}, "max_iters", "max_iters=-3"),
+        ({"max_iters": 2.5}, "max_iters", "max_iters=2.5"),
+        ({"max_iters": 10.0}, "max_iters", "max_iters=10.0 (a float)"),
+        ({"max_iters": True}, "max_iters", "max_iters=True"),
+    ]
+    for changes, name, case in cases:
+        expect_refusal(f, name=name, case=case, **{**args, **changes})

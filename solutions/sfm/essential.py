@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from course.provided.checks import check_array
+from course.provided.checks import check_array, check_intrinsics
 
 # W rotates by 90 degrees about z: U W V^T and U W^T V^T are the two rotations (H&Z 9.13).
 W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -64,7 +64,7 @@ def essential_matrix_from_fundamental_matrix(F: np.ndarray, K: np.ndarray) -> np
 
     Args:
         F: (3, 3) fundamental matrix, ``x2^T F x1 = 0``, any scale.
-        K: (3, 3) intrinsic matrix of both cameras (invertible).
+        K: (3, 3) intrinsic matrix of both cameras, invertible, last row ``(0, 0, 1)``.
 
     Returns:
         E (3, 3) with singular values exactly ``(1, 1, 0)`` and
@@ -73,14 +73,14 @@ def essential_matrix_from_fundamental_matrix(F: np.ndarray, K: np.ndarray) -> np
         ``K`` and ``F`` but not ``E``).
 
     Raises:
-        ValueError: on bad shapes or NaN, a singular ``K``, or an ``F`` of rank below 2.
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), a ``K`` that is all zeros, singular or whose last row is not
+        ``(0, 0, 1)``, or an ``F`` of rank below 2 (an all-zero ``F`` included).
     """
+    # Hint: check_intrinsics(K) from course.provided.checks validates an intrinsic matrix.
     # BEGIN SOLUTION
     F = check_array(F, "F", (3, 3))
-    K = check_array(K, "K", (3, 3))
-    s = np.linalg.svd(K, compute_uv=False)
-    if s[2] <= 1e-12 * s[0]:
-        raise ValueError(f"K must be invertible, got singular values {s}")
+    K = check_intrinsics(K)
     _check_rank_two(F, "F")
 
     # x2^T F x1 = (K x_hat2)^T F (K x_hat1) = x_hat2^T (K^T F K) x_hat1.
@@ -117,7 +117,8 @@ def extract_camera_pose(E: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         order above. Each satisfies ``E ~ [t]x R`` with ``t = -R C``, up to scale.
 
     Raises:
-        ValueError: on a bad shape or NaN, or an ``E`` of rank below 2.
+        ValueError: on a bad shape, NaN, values that are not real numbers (numeric
+        strings, complex), or an ``E`` of rank below 2 (an all-zero ``E`` included).
     """
     # BEGIN SOLUTION
     E = check_array(E, "E", (3, 3))

@@ -25,7 +25,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from course.provided.checks import check_array, check_same_length
+from course.provided.checks import (
+    check_array,
+    check_intrinsics,
+    check_nonzero,
+    check_positive_int,
+    check_same_length,
+)
 
 
 def nonlinear_triangulation(
@@ -51,12 +57,12 @@ def nonlinear_triangulation(
     ``max_iters`` iterations.
 
     Args:
-        K: (3, 3) intrinsics of both cameras (last row ``[0, 0, 1]``).
+        K: (3, 3) intrinsics of both cameras, invertible, last row ``(0, 0, 1)``.
         C1, R1: pose of camera 1, centre (3,) and world-to-camera rotation (3, 3).
         C2, R2: pose of camera 2.
         x1, x2: (N, 2) pixels of the points in images 1 and 2, N >= 1.
         X0: (N, 3) the starting points, e.g. ``linear_triangulation``'s.
-        max_iters: the most iterations.
+        max_iters: the most iterations, an integer >= 1.
 
     Returns:
         X (N, 3), the refined world points. A start behind a camera is allowed (the
@@ -65,21 +71,25 @@ def nonlinear_triangulation(
         a camera's principal plane (depth 0, no projection) is returned unchanged.
 
     Raises:
-        ValueError: on bad shapes, NaN or infinite values, or ``max_iters < 1``.
+        ValueError: on bad shapes, NaN or infinite values, values that are not real
+        numbers (numeric strings, complex), a ``K`` that is all zeros, singular or whose
+        last row is not ``(0, 0, 1)``, an all-zero ``R1`` or ``R2``, or a ``max_iters``
+        that is not an integer >= 1 (a bool or a float such as 2.0 is refused).
     """
     # Hint: with p = K R (X - C), d(p1 / p3) / dX = (m1 - (p1 / p3) m3) / p3 for the rows m_i
     # of K R; np.linalg.solve solves a stack of 3x3 systems (N, 3, 3) at once.
     # BEGIN SOLUTION
-    K = check_array(K, "K", (3, 3))
+    K = check_intrinsics(K)
     C1, C2 = check_array(C1, "C1", (3,)), check_array(C2, "C2", (3,))
     R1, R2 = check_array(R1, "R1", (3, 3)), check_array(R2, "R2", (3, 3))
+    check_nonzero(R1, "R1")
+    check_nonzero(R2, "R2")
     x1 = check_array(x1, "x1", (None, 2), min_rows=1)
     x2 = check_array(x2, "x2", (None, 2), min_rows=1)
     X0 = check_array(X0, "X0", (None, 3), min_rows=1)
     check_same_length(x1, x2, "x1", "x2")
     check_same_length(x1, X0, "x1", "X0")
-    if max_iters < 1:
-        raise ValueError(f"max_iters must be at least 1, got {max_iters}")
+    max_iters = check_positive_int(max_iters, "max_iters")
     K = K / K[2, 2]
 
     def projections_and_jacobians(C, R, X):

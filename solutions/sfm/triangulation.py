@@ -29,7 +29,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from course.provided.checks import check_array, check_same_length
+from course.provided.checks import (
+    check_array,
+    check_intrinsics,
+    check_nonzero,
+    check_same_length,
+)
 from course.provided.geometry import projection_matrix
 
 
@@ -49,7 +54,7 @@ def linear_triangulation(
     the two agree to rounding.
 
     Args:
-        K: (3, 3) intrinsics of both cameras (invertible).
+        K: (3, 3) intrinsics of both cameras, invertible, last row ``(0, 0, 1)``.
         C1, C2: (3,) camera centres in the world; they must differ (a baseline).
         R1, R2: (3, 3) world-to-camera rotations, ``x ~ K R (X - C)``.
         x1, x2: (N, 2) matching pixels ``[u, v]`` in images 1 and 2, N >= 1.
@@ -60,19 +65,20 @@ def linear_triangulation(
         depth ``r3 (X - C)`` is then negative): the cheirality check needs to see it.
 
     Raises:
-        ValueError: on bad shapes or NaN, a singular ``K``, ``x1`` and ``x2`` of different
-        lengths, equal camera centres (no baseline: nothing can be triangulated), or a
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), a ``K`` that is all zeros, singular or whose last row is not
+        ``(0, 0, 1)``, an all-zero ``R1`` or ``R2``, ``x1`` and ``x2`` of different lengths,
+        equal camera centres (no baseline: nothing can be triangulated), or a
         correspondence whose rays are parallel (a point at infinity).
     """
     # BEGIN SOLUTION
-    K = check_array(K, "K", (3, 3))
-    s = np.linalg.svd(K, compute_uv=False)
-    if s[2] <= 1e-12 * s[0]:
-        raise ValueError(f"K must be invertible, got singular values {s}")
+    K = check_intrinsics(K)
     C1 = check_array(C1, "C1", (3,))
     R1 = check_array(R1, "R1", (3, 3))
     C2 = check_array(C2, "C2", (3,))
     R2 = check_array(R2, "R2", (3, 3))
+    check_nonzero(R1, "R1")
+    check_nonzero(R2, "R2")
     x1 = check_array(x1, "x1", (None, 2), min_rows=1)
     x2 = check_array(x2, "x2", (None, 2), min_rows=1)
     check_same_length(x1, x2, "x1", "x2")
@@ -121,14 +127,17 @@ def disambiguate_camera_pose(
         (points behind a camera included; drop them with their depths if needed).
 
     Raises:
-        ValueError: on bad or inconsistent shapes, NaN, no points, when no candidate has a
-        point in front of both cameras, or when two candidates tie for the most (the
-        data cannot decide).
+        ValueError: on bad or inconsistent shapes, NaN, values that are not real numbers
+        (numeric strings, complex), an all-zero rotation in ``Rs``, no points, when no
+        candidate has a point in front of both cameras, or when two candidates tie for the
+        most (the data cannot decide).
     """
     # BEGIN SOLUTION
     Cs = check_array(Cs, "Cs", (None, 3), min_rows=1)
     Rs = check_array(Rs, "Rs", (len(Cs), 3, 3))
     Xs = check_array(Xs, "Xs", (len(Cs), None, 3))
+    for k, R in enumerate(Rs):
+        check_nonzero(R, f"Rs[{k}]")
     if Xs.shape[1] == 0:
         raise ValueError("Xs holds no points: cheirality needs at least one")
 
