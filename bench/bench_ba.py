@@ -1,7 +1,7 @@
 """Benchmark: bundle adjustment, the course's reference beside Ceres (pycolmap) and scipy.
 
     python bench/bench_ba.py [--repeats 3] [--sizes 5x600,20x2000,50x10000]
-                             [--cookbook-limit 120]
+                             [--loads idle,busy] [--cookbook-limit 120]
 
 Problems: ``multi_view_scene(n_views, n_points, noise_px=1.0, seed=0)`` (cameras on an arc
 around the points, most cameras see most points), started from the same perturbation for
@@ -11,13 +11,18 @@ The intrinsics are known and held. Methods:
 
 - ours: ``solutions.sfm.bundle_adjustment.bundle_adjustment`` with its defaults
   (Levenberg-Marquardt, analytic Jacobian, Schur complement; camera 0 fixed and one
-  coordinate of the centre of the camera farthest from it held);
-- pycolmap: ``pycolmap.create_default_bundle_adjuster(...).solve()``, i.e. Ceres with
-  COLMAP's default ``BundleAdjustmentOptions`` (what ``pycolmap.bundle_adjustment`` runs)
+  coordinate of the centre of the camera farthest from it held; it stops when an accepted
+  step lowers the cost by less than 1e-6 of it, or a step is under 1e-10 of the
+  parameters; its BLAS threads are chosen for the problem, ``course/provided/threads.py``);
+- Ceres, COLMAP defaults: ``pycolmap.create_default_bundle_adjuster(...).solve()``, i.e.
+  Ceres with COLMAP's default ``BundleAdjustmentOptions`` (what ``pycolmap.bundle_adjustment``
+  runs: function tolerance 0, gradient tolerance 1e-4, at most 100 iterations)
   on a Reconstruction with one PINHOLE camera of the problem's K, held fixed; gauge:
   image 1's pose constant and ``BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD``, which also
   holds one coordinate of a second image's translation (COLMAP's form of our gauge). Its
   time is the solve only, not building the Reconstruction;
+- Ceres, our stopping rule: the same with ``function_tolerance = 1e-6`` and
+  ``parameter_tolerance = 1e-10``, so both stop by the same rule (the ratios' reference);
 - scipy cookbook: ``scipy.optimize.least_squares(method="trf", x_scale="jac", ftol=1e-4,
   jac_sparsity=...)`` as in the scipy cookbook "Large-scale bundle adjustment in scipy"
   (rotation vectors and translations, finite-difference Jacobian with the sparsity pattern;
@@ -31,13 +36,16 @@ and its ratio to pycolmap's, the time ratio to pycolmap, and the peak memory of 
 run: the peak of Python's allocations (tracemalloc, which sees NumPy arrays but not Ceres'
 C++ heap) and the growth of the peak resident set (``VmHWM`` after resetting it through
 ``/proc/self/clear_refs``, Linux only), which sees both; each in a fresh process, after the
-problem is set up. Each method runs in its own process; ours with one OpenBLAS thread (and
-once more with the default), the others with the default (see ``METHODS``).
+problem is set up. Each method runs in its own process with the library defaults for its
+threads (the ``threads`` column). Every problem runs ``idle`` and ``busy``: busy starts one
+spinning process per CPU beside the solve, as a laptop running other jobs (the cookbook,
+the naive baseline, runs idle only).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -80,7 +88,7 @@ def cost(scene, Cs, Rs, X) -> float:
     return total
 
 
-# --- the methods: prepare(p) -> state (untimed), solve(state) -> (Cs, Rs, X) (timed) ---------
+# --- the methods: prepare(p) -> state (untimed), solve(state) -> (Cs, Rs, X, iterations) ---
 
 
 def ours_prepare(p):
@@ -89,11 +97,13 @@ def ours_prepare(p):
 
 
 def ours_solve(args):
-    Cs, Rs, X, _ = bundle_adjustment(*args)
-    return Cs, Rs, X
+    Cs, Rs, X, info = bundle_adjustment(*args)
+    return Cs, Rs, X, info["iterations"]
 
 
-def colmap_prepare(p):
+def colmap_prepare(p, matched: bool = False):
+    """Ceres with COLMAP's defaults, or (``matched``) with our stopping rule: a relative
+    cost decrease under 1e-6 or a step under 1e-10 of the parameters' size."""
     import pycolmap
 
     s = p["scene"]
@@ -130,6 +140,9 @@ def colmap_prepare(p):
     options.refine_principal_point = False
     options.refine_extra_params = False
     options.print_summary = False
+    if matched:
+        options.ceres.solver_options.function_tolerance = 1e-6
+        options.ceres.solver_options.parameter_tolerance = 1e-10
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in reconstruction.images:
         config.add_image(image_id)
@@ -140,13 +153,14 @@ def colmap_prepare(p):
 
 def colmap_solve(state):
     pycolmap, reconstruction, options, config, point_ids, n_views = state
-    pycolmap.create_default_bundle_adjuster(options, config, reconstruction).solve()
+    summary = pycolmap.create_default_bundle_adjuster(options, config, reconstruction).solve()
+    steps = summary.ceres_summary
     Rs = np.array(
         [reconstruction.image(c + 1).cam_from_world().rotation.matrix() for c in range(n_views)]
     )
     Cs = np.array([reconstruction.image(c + 1).projection_center() for c in range(n_views)])
     X = np.array([reconstruction.point3D(i).xyz for i in point_ids])
-    return Cs, Rs, X
+    return Cs, Rs, X, steps.num_successful_steps + steps.num_unsuccessful_steps
 
 
 def rotate(points, rotation_vectors):
@@ -203,20 +217,20 @@ def cookbook_solve(state):
     cameras, X = cookbook_unpack(state, result.x)
     Rs = Rotation.from_rotvec(cameras[:, :3]).as_matrix()
     Cs = -np.einsum("vji,vj->vi", Rs, cameras[:, 3:])
-    return Cs, Rs, X
+    return Cs, Rs, X, result.nfev
 
 
-# name: (prepare, solve, OpenBLAS threads: None keeps the library's default). OpenBLAS'
-# threads spin while they wait for work: on a small machine shared with other jobs that
-# makes the many small BLAS calls of our solver several times slower, so ours runs with one
-# (and once more with the default, to show it). Ceres is slower with one, so it keeps the
-# default (and its own threads, num_threads=-1: all cores).
+# name: (prepare, solve, the threads it runs with). Ours picks its BLAS threads for the
+# problem (course/provided/threads.py: one below 2,000 unknowns in the reduced camera
+# system); Ceres runs as COLMAP sets it up, with its own threads on every core.
 METHODS = {
-    "ours (LM + Schur)": (ours_prepare, ours_solve, "1"),
-    "ours, default BLAS": (ours_prepare, ours_solve, None),
-    "pycolmap (Ceres)": (colmap_prepare, colmap_solve, None),
-    "scipy cookbook (trf)": (cookbook_prepare, cookbook_solve, None),
-}
+    "ours (LM + Schur)": (ours_prepare, ours_solve, "BLAS: chosen (1 here)"),
+    "Ceres, COLMAP defaults": (colmap_prepare, colmap_solve, "Ceres: all cores"),
+    "Ceres, our stopping rule": (
+        lambda p: colmap_prepare(p, matched=True), colmap_solve, "Ceres: all cores"),
+    "scipy cookbook (trf)": (cookbook_prepare, cookbook_solve, "BLAS: default"),
+}  # fmt: skip
+REFERENCE = "Ceres, our stopping rule"  # the ratios' denominator, at the same load
 
 
 # --- measurement ---------------------------------------------------------------------------
@@ -259,21 +273,20 @@ def measure(name: str, n_views: int, n_points: int, repeats: int) -> dict:
     for _ in range(repeats):
         state = prepare(p)
         began = time.perf_counter()
-        Cs, Rs, X = solve(state)
+        Cs, Rs, X, iterations = solve(state)
         times.append(time.perf_counter() - began)
     return {
         "time": statistics.median(times),
         "cost": cost(p["scene"], Cs, Rs, X),
+        "iterations": int(iterations),
         "traced": traced,
         "rss": rss,
     }
 
 
 def measure_in_a_fresh_process(name: str, n_views: int, n_points: int, repeats: int) -> dict:
-    """``measure`` in a new Python process with the method's OpenBLAS threads."""
-    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
-    if METHODS[name][2] is not None:
-        env["OPENBLAS_NUM_THREADS"] = METHODS[name][2]
+    """``measure`` in a new Python process (BLAS and Ceres threads at their defaults)."""
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
     command = [sys.executable, __file__, "--measure", name, "--sizes", f"{n_views}x{n_points}"]
     command += ["--repeats", str(repeats)]
     done = subprocess.run(command, capture_output=True, text=True, env=env)
@@ -282,14 +295,34 @@ def measure_in_a_fresh_process(name: str, n_views: int, n_points: int, repeats: 
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+@contextlib.contextmanager
+def load(kind: str):
+    """``idle``: nothing; ``busy``: one spinning process per CPU for the duration."""
+    spinners = []
+    if kind == "busy":
+        spin = [sys.executable, "-c", "while True: pass"]
+        spinners = [subprocess.Popen(spin) for _ in range(os.cpu_count() or 1)]
+        time.sleep(1.0)  # let them take the cores
+    try:
+        yield
+    finally:
+        for spinner in spinners:
+            spinner.kill()
+            spinner.wait()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per method (median)")
     parser.add_argument("--sizes", default="5x600,20x2000,50x10000", help="VIEWSxPOINTS,...")
+    parser.add_argument("--loads", default="idle,busy", help="idle, busy or both")
     parser.add_argument("--cookbook-limit", type=float, default=120.0, help="seconds, see above")
     parser.add_argument("--measure", choices=list(METHODS), help=argparse.SUPPRESS)
     args = parser.parse_args()
     sizes = [tuple(int(n) for n in size.split("x")) for size in args.sizes.split(",")]
+    loads = args.loads.split(",")
+    if not set(loads) <= {"idle", "busy"}:
+        parser.error(f"--loads: idle and/or busy, got {args.loads!r}")
     if args.measure:  # the child process of measure_in_a_fresh_process
         print(json.dumps(measure(args.measure, *sizes[0], args.repeats)))
         return
@@ -300,8 +333,9 @@ def main() -> None:
 
     print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the start")
     header = (
-        f"{'problem':<40} {'method':<21} {'time s':>8} {'final cost':>13} {'cost/colmap':>11} "
-        f"{'time/colmap':>11} {'traced MB':>9} {'RSS+ MB':>8}"
+        f"{'problem':<40} {'load':<5} {'method':<25} {'threads':<22} {'time s':>8} "
+        f"{'iters':>5} {'final cost':>13} {'cost ratio':>10} {'time ratio':>10} "
+        f"{'traced MB':>9} {'RSS+ MB':>8}"
     )
     lines = [header, "-" * len(header)]
     cookbook_rate = None  # seconds per observation on the previous size
@@ -310,36 +344,35 @@ def main() -> None:
         n_obs = len(p["scene"].uv)
         label = f"{n_views} cameras x {n_points} points ({n_obs} obs.)"
         print(f"{label}: initial cost {cost(p['scene'], p['Cs'], p['Rs'], p['X']):.6g}", flush=True)
-        results = {}
-        for name in METHODS:
-            expected = cookbook_rate * n_obs if cookbook_rate else 0.0
-            if name.startswith("scipy") and expected > args.cookbook_limit:
-                results[name] = None
-                continue
-            results[name] = measure_in_a_fresh_process(name, n_views, n_points, args.repeats)
-            print(f"  {name}: {results[name]['time']:.3f} s", flush=True)
-            if name.startswith("scipy"):
-                cookbook_rate = results[name]["time"] / n_obs
-        base = results["pycolmap (Ceres)"]
-        for name, r in results.items():
-            if r is None:
+        for kind in loads:
+            results = {}
+            for name in METHODS:
+                expected = cookbook_rate * n_obs if cookbook_rate else 0.0
+                if name.startswith("scipy") and (kind == "busy" or expected > args.cookbook_limit):
+                    continue  # the cookbook is the naive baseline: idle only, and bounded
+                with load(kind):
+                    results[name] = measure_in_a_fresh_process(name, n_views, n_points,
+                                                               args.repeats)  # fmt: skip
+                print(f"  {kind}, {name}: {results[name]['time']:.3f} s", flush=True)
+                if name.startswith("scipy"):
+                    cookbook_rate = results[name]["time"] / n_obs
+            base = results[REFERENCE]
+            for name, r in results.items():
                 lines.append(
-                    f"{label:<40} {name:<21} skipped: about {expected:.0f} s expected "
-                    f"(> {args.cookbook_limit:g} s)"
+                    f"{label:<40} {kind:<5} {name:<25} {METHODS[name][2]:<22} "
+                    f"{r['time']:>8.3f} {r['iterations']:>5} {r['cost']:>13.8g} "
+                    f"{r['cost'] / base['cost']:>10.6f} {r['time'] / base['time']:>10.2f} "
+                    f"{r['traced']:>9.1f} {r['rss']:>8.1f}"
                 )
-                continue
-            lines.append(
-                f"{label:<40} {name:<21} {r['time']:>8.3f} {r['cost']:>13.8g} "
-                f"{r['cost'] / base['cost']:>11.6f} {r['time'] / base['time']:>11.2f} "
-                f"{r['traced']:>9.1f} {r['rss']:>8.1f}"
-            )
     print()
     print("\n".join(lines))
     print(
-        f"\ntime: median of {args.repeats} runs (pycolmap: the solve, not building the "
-        "Reconstruction); traced MB: tracemalloc peak (Python and NumPy allocations, not "
-        "Ceres' C++ heap); RSS+ MB: growth of the peak resident set in the first run; "
-        f"load average {os.getloadavg()[0]:.2f} at the end"
+        f"\ntime: median of {args.repeats} runs (Ceres: the solve, not building the "
+        "Reconstruction); ratios: to Ceres with our stopping rule at the same load; iters: "
+        "LM iterations (Ceres: successful and unsuccessful steps; scipy: cost evaluations); "
+        "busy: one spinning process per CPU beside the solve; traced MB: tracemalloc peak "
+        "(Python and NumPy allocations, not Ceres' C++ heap); RSS+ MB: growth of the peak "
+        f"resident set in the first run; load average {os.getloadavg()[0]:.2f} at the end"
     )
 
 
