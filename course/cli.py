@@ -123,7 +123,18 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     sfm.add_argument("data_dir", type=Path, metavar="DATA_DIR", help="the dataset folder")
-    sfm.add_argument("--out", type=Path, required=True, help="output folder (created)")
+
+    def sfm_out(text: str) -> Path:
+        if not text:  # Path("") is the current folder
+            raise argparse.ArgumentTypeError("is empty: give the output folder's name")
+        return Path(text)
+
+    sfm.add_argument(
+        "--out",
+        type=sfm_out,
+        required=True,
+        help="output folder (created; not DATA_DIR: the dataset's files are never changed)",
+    )
     sfm.add_argument(
         "--from-images",
         action="store_true",

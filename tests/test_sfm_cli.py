@@ -8,6 +8,7 @@ writer and reader and the .ply writer and reader are also checked on their own.
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import imageio.v3 as iio
@@ -396,3 +397,409 @@ def test_ply_round_trip_binary_and_ascii(tmp_path):
     X_a, colors_a = read_ply(tmp_path / "a.ply")
     np.testing.assert_array_equal(X_a, [[1, 2, 3], [4, 5, 6]])
     np.testing.assert_array_equal(colors_a, [[10, 20, 30], [40, 50, 60]])
+
+
+# ----------------------------------------------------------------------------- robustness
+# In-process runs of `course sfm` (course.cli.main) on small generated folders: the same
+# handler and the same exit status as the command, without a process start per case.
+
+
+@pytest.fixture
+def solutions(monkeypatch):
+    monkeypatch.setenv("COURSE_IMPL", "solutions")
+
+
+def sfm(capsys, *args) -> tuple[int, str]:
+    """``course sfm ARGS`` in this process: (exit status, stderr)."""
+    from course.cli import main
+
+    status = main(["sfm", *map(str, args)])
+    return status, capsys.readouterr().err
+
+
+def only_line(status: int, err: str) -> str:
+    """The one line of a failure that happened before any work began."""
+    assert status == 2, err
+    assert "Traceback" not in err, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("course sfm: "), err
+    return lines[0]
+
+
+def last_line(status: int, err: str) -> str:
+    """The error line of a failure after the work began (progress bars come before it)."""
+    assert status == 2, err
+    assert "Traceback" not in err, err
+    lines = [line for line in err.strip().splitlines() if line.startswith("course sfm: ")]
+    assert len(lines) == 1 and err.strip().endswith(lines[0]), err
+    return lines[0]
+
+
+def folder_state(folder) -> dict[str, bytes | None]:
+    """Every entry under ``folder``: its bytes (a file) or None (a folder)."""
+    return {
+        p.relative_to(folder).as_posix(): (p.read_bytes() if p.is_file() else None)
+        for p in sorted(folder.rglob("*"))
+    }
+
+
+def old_result(out):
+    """A previous result in ``out`` (every entry the command writes) and a file of the
+    user's; returns the state to compare with."""
+    (out / "sparse").mkdir(parents=True)
+    (out / "matching").mkdir()
+    for name in ("sparse/cameras.txt", "sparse/images.txt", "sparse/points3D.txt",
+                 "points.ply", "report.json", "transforms_train.json",
+                 "transforms_test.json", "ground_truth.json", "matching/matching1.txt",
+                 "notes.txt"):  # fmt: skip
+        (out / name).write_text(f"old {name}\n")
+    return folder_state(out)
+
+
+def edit_line(path, number: int, edit) -> None:
+    lines = path.read_text().splitlines()
+    lines[number - 1] = edit(lines[number - 1])
+    path.write_text("\n".join(lines) + "\n")
+
+
+def set_token(k: int, value: str):
+    def edit(line: str) -> str:
+        tokens = line.split()
+        tokens[k] = value
+        return " ".join(tokens)
+
+    return edit
+
+
+REFUSED_OUTS = ["matching with --from-images", "the dataset", "inside sparse", "a link", "a file"]
+
+
+@pytest.mark.parametrize("case", REFUSED_OUTS)
+def test_an_out_that_would_change_the_dataset_is_refused(tmp_path, capsys, solutions, case):
+    out = tmp_path / "out"
+    extra = []
+    if case == "matching with --from-images":  # it would rewrite the dataset's matching files
+        data = out / "matching"
+        extra = ["--from-images"]
+        expected = f"the dataset folder {data} is {out}/matching, which course sfm --out {out}"
+    elif case == "the dataset":  # it would overwrite the dataset's ground_truth.json
+        data = out = tmp_path / "data"
+        expected = f"--out {out} is the dataset folder {data}, whose files are never changed"
+    elif case == "inside sparse":
+        data = out / "sparse" / "run1"
+        expected = f"the dataset folder {data} lies inside {out}/sparse, which"
+    elif case == "a link":
+        data = tmp_path / "data"
+        link = tmp_path / "link"
+        link.symlink_to(data, target_is_directory=True)
+        out = link
+        expected = f"--out {link} is the dataset folder {data}"
+    else:  # the dataset's matching files are links into OUT/matching/
+        data = tmp_path / "data"
+    write_course_folder(data)
+    out.mkdir(exist_ok=True)
+    (out / "notes.txt").write_text("mine")
+    if case == "a file":
+        (out / "matching").mkdir()
+        for name in ("matching1.txt", "matching2.txt", "matching3.txt"):
+            (data / name).rename(out / "matching" / name)
+            (data / name).symlink_to(out / "matching" / name)
+        expected = f"the dataset's {data}/matching1.txt leads into {out}/matching, which"
+    before_data, before_out = folder_state(data), folder_state(out)
+    line = only_line(*sfm(capsys, data, "--out", out, *extra))
+    assert line.startswith(f"course sfm: {expected}") and line.endswith("give another --out")
+    assert folder_state(data) == before_data and folder_state(out) == before_out
+
+
+def test_a_huge_image_id_is_a_one_line_error(tmp_path, capsys, solutions):
+    data = tmp_path / "data"
+    write_course_folder(data)
+    edit_line(data / "matching1.txt", 2, set_token(6, "1e15"))
+    line = only_line(*sfm(capsys, data, "--out", tmp_path / "out"))
+    assert line == (
+        f"course sfm: {data}/matching1.txt, line 2: image id 1000000000000000 is beyond the "
+        "4 images (matching files up to matching3.txt)"
+    )
+    assert not (tmp_path / "out").exists()
+
+
+BAD_CALIBRATIONS = {
+    "all zero": ("0 0 0\n0 0 0\n0 0 0\n", "line 1: the focal length fx = K[0, 0] must be positive"),
+    "negative focal": (
+        "531 0 407\n0 -531 313\n0 0 1\n",
+        "line 2: the focal length fy = K[1, 1] must be positive, got -531",
+    ),
+    "skew": ("531 1.5 407\n0 531 313\n0 0 1\n", "line 1: the skew K[0, 1] must be 0"),
+}
+
+
+@pytest.mark.parametrize("text, message", BAD_CALIBRATIONS.values(), ids=BAD_CALIBRATIONS.keys())
+def test_a_calibration_that_is_no_pinhole_is_a_one_line_error(
+    tmp_path, capsys, solutions, text, message
+):
+    data = tmp_path / "data"
+    write_course_folder(data)
+    (data / "calibration.txt").write_text(text)
+    line = only_line(*sfm(capsys, data, "--out", tmp_path / "out"))
+    assert line.startswith(f"course sfm: {data}/calibration.txt, {message}")
+    assert not (tmp_path / "out").exists()
+
+
+def test_two_matching_files_for_one_image_are_a_one_line_error(tmp_path, capsys, solutions):
+    data = tmp_path / "data"
+    write_course_folder(data)
+    shutil.copy(data / "matching2.txt", data / "matching02.txt")
+    line = only_line(*sfm(capsys, data, "--out", tmp_path / "out"))
+    assert line == (
+        f"course sfm: {data}: two matching files for image 2, matching02.txt and "
+        "matching2.txt: keep one"
+    )
+
+
+def test_a_pixel_far_off_the_image_is_a_one_line_error(tmp_path, capsys, solutions):
+    data = tmp_path / "data"
+    write_course_folder(data)
+    edit_line(data / "matching2.txt", 3, set_token(4, "1e300"))
+    line = only_line(*sfm(capsys, data, "--out", tmp_path / "out"))
+    assert line.startswith(f"course sfm: {data}/matching2.txt, line 3: pixel (1e+300, ")
+    assert "from the principal point" in line
+
+
+def building_copy(tmp_path):
+    data = tmp_path / "building"
+    shutil.copytree(BUNDLED_DIR, data, ignore=shutil.ignore_patterns("*.png"))
+    return data
+
+
+def drop_last_row(data):
+    path = data / "matching2.txt"
+    lines = path.read_text().splitlines()
+    n = int(lines[0].split(":")[1])
+    path.write_text("\n".join([f"nFeatures: {n - 1}", *lines[1:-1]]) + "\n")
+    return f"describes {n} rows of matching2.txt, which has {n - 1}"
+
+
+def add_a_file(data):
+    (data / "matching5.txt").write_text("nFeatures: 1\n2 0 0 0 400 300 6 401 301\n")
+    return "describes 0 rows of matching5.txt, which has 1"
+
+
+def shorten_a_row(data):
+    path = data / "matching1.txt"
+    lines = path.read_text().splitlines()
+    k = next(k for k, line in enumerate(lines[1:], start=1) if int(line.split()[0]) >= 3)
+    tokens = lines[k].split()
+    n = int(tokens[0])
+    lines[k] = " ".join([str(n - 1), *tokens[1:-3]])
+    path.write_text("\n".join(lines) + "\n")
+    return f"the row at matching1.txt, line {k + 1} has {n - 1} observations, the ground truth {n}"
+
+
+def drop_a_camera(data):
+    truth = json.loads((data / "ground_truth.json").read_text())
+    truth["cameras"] = [c for c in truth["cameras"] if c["image_id"] != 5]
+    (data / "ground_truth.json").write_text(json.dumps(truth))
+    return "no true camera for image 5 of the dataset"
+
+
+def corrupt_the_json(data):
+    text = (data / "ground_truth.json").read_text()
+    (data / "ground_truth.json").write_text(text[: len(text) // 2])
+    return "not valid JSON"
+
+
+STALE = {
+    "a row removed": drop_last_row,
+    "a matching file added": add_a_file,
+    "an observation removed": shorten_a_row,
+    "a camera missing": drop_a_camera,
+    "truncated": corrupt_the_json,
+}
+
+
+@pytest.mark.parametrize("change", STALE.values(), ids=STALE.keys())
+def test_a_stale_or_corrupt_ground_truth_is_named_before_reconstructing(
+    tmp_path, capsys, solutions, change
+):
+    data = building_copy(tmp_path)
+    message = change(data)
+    line = only_line(*sfm(capsys, data, "--out", tmp_path / "out"))
+    assert line.startswith(f"course sfm: {data}/ground_truth.json")
+    assert message in line, line
+    if change is corrupt_the_json:
+        assert re.match(r"course sfm: .*ground_truth\.json, line \d+: not valid JSON", line)
+    assert not (tmp_path / "out").exists()
+
+
+def test_from_images_a_ground_truth_without_a_camera_of_an_image_is_named(
+    tmp_path, capsys, solutions
+):
+    data = tmp_path / "photos"
+    data.mkdir()
+    for name in ["calibration.txt", "ground_truth.json", "1.png", "2.png", "3.png"]:
+        shutil.copy(BUNDLED_DIR / name, data / name)
+    shutil.copy(BUNDLED_DIR / "1.png", data / "6.png")  # no such camera in the truth
+    line = only_line(*sfm(capsys, data, "--out", tmp_path / "out", "--from-images"))
+    assert line.startswith(f"course sfm: {data}/ground_truth.json: no true camera for image 6")
+
+
+@pytest.mark.parametrize("from_images", [False, True], ids=["matching files", "from images"])
+def test_images_of_different_sizes_are_a_one_line_error(tmp_path, capsys, solutions, from_images):
+    data = tmp_path / "data"
+    write_course_folder(data)
+    iio.imwrite(data / "3.jpg", np.zeros((300, 400, 3), np.uint8))
+    args = ["--from-images"] if from_images else []
+    line = only_line(*sfm(capsys, data, "--out", tmp_path / "out", *args))
+    assert line.startswith(
+        f"course sfm: {data}: the images are not all of one size (800x600: 1.jpg, 2.jpg, "
+        "4.jpg; 400x300: 3.jpg; W x H)"
+    )
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_truncated_image_is_named(tmp_path, capsys, solutions):
+    data = tmp_path / "data"
+    write_course_folder(data)
+    content = (data / "2.jpg").read_bytes()
+    (data / "2.jpg").write_bytes(content[: len(content) // 2])
+    line = only_line(*sfm(capsys, data, "--out", tmp_path / "out", "--from-images"))
+    assert line.startswith(f"course sfm: {data}/2.jpg: cannot be read as an image: ")
+    assert "truncated" in line
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_full_disk_names_the_file_and_leaves_the_old_result(
+    tmp_path, capsys, solutions, monkeypatch
+):
+    import errno
+    import os
+    from pathlib import Path
+
+    data = tmp_path / "data"
+    write_course_folder(data)
+    out = tmp_path / "out"
+    before = old_result(out)
+    write_text = Path.write_text
+
+    def full(self, *args, **kwargs):
+        if self.name == "points3D.txt":
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return write_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "write_text", full)
+    line = last_line(*sfm(capsys, data, "--out", out))
+    assert re.fullmatch(
+        rf"course sfm: cannot write {re.escape(str(out))}/\.course-sfm-\w+/sparse/"
+        r"points3D\.txt: No space left on device",
+        line,
+    ), line
+    assert folder_state(out) == before
+
+
+def test_an_empty_out_is_refused(tmp_path, capsys, monkeypatch):
+    from course.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_:
+        main(["sfm", str(BUNDLED_DIR), "--out", ""])
+    assert exit_.value.code == 2
+    assert "argument --out: is empty: give the output folder's name" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_interrupted_run_leaves_the_old_result(tmp_path, capsys, solutions, monkeypatch):
+    import course.provided.sfm_command as command
+
+    data = tmp_path / "data"
+    write_course_folder(data)
+    out = tmp_path / "out"
+    before = old_result(out)
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt  # Ctrl-C while the new model is being written
+
+    monkeypatch.setattr(command, "write_ply", interrupted)
+    assert last_line(*sfm(capsys, data, "--out", out)) == "course sfm: interrupted"
+    assert folder_state(out) == before  # no staging folder left, nothing mixed
+
+
+def test_ctrl_c_during_the_commit_waits_for_it(tmp_path, capsys, solutions, monkeypatch):
+    import os
+    import signal
+
+    data = tmp_path / "data"
+    write_course_folder(data)
+    out = tmp_path / "out"
+    old_result(out)
+    replace = os.replace
+    calls = []
+
+    def replace_then_ctrl_c(source, target):
+        calls.append(target)
+        if len(calls) == 1:
+            os.kill(os.getpid(), signal.SIGINT)  # arrives during the commit
+        replace(source, target)
+
+    monkeypatch.setattr(os, "replace", replace_then_ctrl_c)
+    assert last_line(*sfm(capsys, data, "--out", out)) == "course sfm: interrupted"
+    monkeypatch.undo()
+    # The commit went to its end: the new result, whole, and the old entries that the new
+    # run does not write (ground_truth.json, matching/: no truth, no --from-images) gone.
+    assert sorted(p.name for p in out.iterdir()) == [
+        "notes.txt",
+        "points.ply",
+        "report.json",
+        "sparse",
+        "transforms_test.json",
+        "transforms_train.json",
+    ]
+    assert json.loads((out / "report.json").read_text())["dataset"] == str(data)
+    assert sorted(p.name for p in (out / "sparse").iterdir()) == [
+        "cameras.txt",
+        "images.txt",
+        "points3D.txt",
+    ]
+    assert read_colmap_text(out / "sparse").images
+    assert (out / "notes.txt").read_text() == "old notes.txt\n"
+
+
+def test_a_new_result_replaces_the_old_entries_it_does_not_write(tmp_path, capsys, solutions):
+    data = tmp_path / "data"
+    write_course_folder(data)
+    for image in data.glob("*.jpg"):
+        image.unlink()  # no images: no transforms_*.json
+    out = tmp_path / "out"
+    old_result(out)
+    (out / "sparse" / "mine.txt").write_text("inside an entry the command replaces")
+    status, err = sfm(capsys, data, "--out", out)
+    assert status == 0, err
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == [
+        "notes.txt",
+        "points.ply",
+        "report.json",
+        "sparse",
+        "sparse/cameras.txt",
+        "sparse/images.txt",
+        "sparse/points3D.txt",
+    ]
+    assert json.loads((out / "report.json").read_text())["nerf"]["written"] is False
+
+
+def test_a_failed_commit_puts_the_old_result_back(tmp_path, capsys, solutions, monkeypatch):
+    import os
+
+    data = tmp_path / "data"
+    write_course_folder(data)
+    out = tmp_path / "out"
+    before = old_result(out)
+    replace = os.replace
+
+    def fail_on_report(source, target):
+        if os.path.basename(target) == "report.json" and ".course-sfm-" not in str(target):
+            if ".course-sfm-" in str(source) and ".course-sfm-old-" not in str(source):
+                raise OSError("cannot move it")
+        replace(source, target)
+
+    monkeypatch.setattr(os, "replace", fail_on_report)
+    assert last_line(*sfm(capsys, data, "--out", out)) == "course sfm: cannot move it"
+    assert folder_state(out) == before

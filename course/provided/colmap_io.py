@@ -36,6 +36,9 @@ The ``.ply`` cloud is binary little-endian with one vertex per point: ``x y z`` 
 ``float`` (32-bit, as COLMAP writes them) and ``red green blue`` as ``uchar``; MeshLab,
 Open3D and CloudCompare open it. ``read_ply`` reads it back (and the ASCII variant).
 
+The writers raise an ``OSError`` that names the file when writing it fails (a full disk,
+a read-only folder): ``course.provided.sfm_dataset.write_file``.
+
 Public API
 ----------
 ``write_colmap_text(folder, reconstruction) -> Path``
@@ -52,6 +55,7 @@ import numpy as np
 
 from .geometry import quaternion_from_rotation, rotation_from_quaternion
 from .reconstruction import Reconstruction
+from .sfm_dataset import write_file
 
 __all__ = [
     "ColmapFormatError",
@@ -153,14 +157,14 @@ def write_colmap_text(folder, reconstruction: Reconstruction) -> Path:
         height = int(np.ceil(max(2 * K[1, 2] + 1, top[1] + 1)))
     fx, fy = K[0, 0], K[1, 1]
     cx, cy = K[0, 2] + PIXEL_SHIFT, K[1, 2] + PIXEL_SHIFT
-    (folder / "cameras.txt").write_text(
+    write_file(
+        folder / "cameras.txt",
         "# Camera list with one line of data per camera:\n"
         "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
         "# Number of cameras: 1\n"
         f"{CAMERA_ID} PINHOLE {width} {height} "
         + " ".join(_number(v) for v in (fx, fy, cx, cy))
         + "\n",
-        newline="\n",
     )
 
     # POINT2D_IDX of each observation: its position among its image's observations, in
@@ -196,7 +200,7 @@ def write_colmap_text(folder, reconstruction: Reconstruction) -> Path:
                 f"{_number(u)} {_number(v)} {int(p)}" for (u, v), p in zip(uv, ids, strict=True)
             )
         )
-    (folder / "images.txt").write_text("\n".join(image_lines) + "\n", newline="\n")
+    write_file(folder / "images.txt", "\n".join(image_lines) + "\n")
 
     errors = rec.point_errors()
     by_point = np.argsort(rec.obs_point, kind="stable")
@@ -217,7 +221,7 @@ def write_colmap_text(folder, reconstruction: Reconstruction) -> Path:
             f"{p + 1} {_number(x)} {_number(y)} {_number(z)} {r} {g} {b} "
             f"{_number(errors[p])} {pairs}"
         )
-    (folder / "points3D.txt").write_text("\n".join(point_lines) + "\n", newline="\n")
+    write_file(folder / "points3D.txt", "\n".join(point_lines) + "\n")
     return folder
 
 
@@ -360,7 +364,7 @@ def write_ply(path, X, colors) -> Path:
     )
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(header.encode("ascii") + vertex.tobytes())
+    write_file(path, header.encode("ascii") + vertex.tobytes())
     return path
 
 

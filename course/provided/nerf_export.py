@@ -34,7 +34,8 @@ image numbers; unregistered images and registered ones without a file are left o
 returned info lists both). With no image file at all (a dataset of matching files alone)
 nothing is written, since a NeRF trains on images; likewise with fewer than two frames or
 images of different sizes, or when ``out`` is the dataset's own folder (whose files are
-never changed). The info's ``reason`` says why.
+never changed). The info's ``reason`` says why. An ``OSError`` while writing a file is
+raised again with the file's path in its message.
 
 Split (:func:`split_images`): with 8 or more frames, LLFF's convention: frames 0, 8, 16,
 ... (in image order) are the test views, the rest train. With fewer than 8, one test view,
@@ -50,7 +51,8 @@ the range, and a 25% margin on either side covers the surfaces between the spars
 
 Public API
 ----------
-``write_transforms(reconstruction, dataset, out, ground_truth=None) -> dict``
+``write_transforms(reconstruction, dataset, out, ground_truth=None, *, truth=None,
+final_out=None) -> dict``
 ``split_images(image_ids) -> (train_ids, test_ids)``
 ``near_far(reconstruction, image_ids) -> (near, far)``
 ``camera_to_world_opengl(C, R) -> (4, 4)``
@@ -67,6 +69,7 @@ import numpy as np
 
 from .geometry import depth, opencv_to_opengl
 from .reconstruction import Reconstruction
+from .sfm_dataset import write_file
 
 __all__ = ["camera_to_world_opengl", "near_far", "split_images", "write_transforms"]
 
@@ -173,7 +176,15 @@ def _matrix(c2w: np.ndarray) -> list:
     return [[float(v) for v in row] for row in c2w]
 
 
-def write_transforms(reconstruction: Reconstruction, dataset, out, ground_truth=None) -> dict:
+def write_transforms(
+    reconstruction: Reconstruction,
+    dataset,
+    out,
+    ground_truth=None,
+    *,
+    truth: dict | None = None,
+    final_out=None,
+) -> dict:
     """Write ``out/transforms_{train,test}.json`` (and ``out/ground_truth.json``).
 
     Args:
@@ -183,6 +194,12 @@ def write_transforms(reconstruction: Reconstruction, dataset, out, ground_truth=
         out: the output folder (it exists); nothing outside it is written.
         ground_truth: the path of the dataset's ``ground_truth.json`` (the course's
             building format, ``data_synthetic.building.load_ground_truth``), or None.
+        truth: that file as ``load_ground_truth`` returned it, when the caller has read
+            it already (it is then not read again).
+        final_out: the folder the files will be read from, when ``out`` is a staging
+            folder that is moved there afterwards (``course sfm`` writes into one):
+            ``file_path`` is relative to it, and it is the folder compared with the
+            dataset's. Default ``out``.
 
     Returns:
         What was done, JSON-ready: ``written`` (bool), ``reason`` (why nothing was
@@ -191,6 +208,7 @@ def write_transforms(reconstruction: Reconstruction, dataset, out, ground_truth=
         ``[W, H]`` and the rules used (``split_rule``, ``near_far_rule``).
     """
     out = Path(out)
+    final_out = out if final_out is None else Path(final_out)
     registered = sorted(int(i) for i in reconstruction.image_ids)
     files = dict(enumerate(dataset.image_files, start=1))
     with_image = [i for i in registered if files.get(i) is not None]
@@ -215,9 +233,10 @@ def write_transforms(reconstruction: Reconstruction, dataset, out, ground_truth=
     folders = {Path(files[i]).resolve().parent for i in with_image}
     if ground_truth is not None:
         folders.add(Path(ground_truth).resolve().parent)
-    if out.resolve() in folders:
+    if final_out.resolve() in folders:
         info["reason"] = (
-            f"{out} is the dataset's folder, whose files are never changed: give another --out"
+            f"{final_out} is the dataset's folder, whose files are never changed: give "
+            "another --out"
         )
         return info
     if not with_image:
@@ -241,7 +260,7 @@ def write_transforms(reconstruction: Reconstruction, dataset, out, ground_truth=
     train, test = split_images(with_image)
     near, far = near_far(reconstruction, with_image)
     split_of = {**dict.fromkeys(train, "train"), **dict.fromkeys(test, "test")}
-    paths = {i: _file_path(Path(files[i]), out) for i in with_image}
+    paths = {i: _file_path(Path(files[i]), final_out) for i in with_image}
     camera = _camera_keys(reconstruction.K, width, height)
     for name, ids in zip(TRANSFORMS, (train, test), strict=True):
         frames = [
@@ -253,7 +272,7 @@ def write_transforms(reconstruction: Reconstruction, dataset, out, ground_truth=
             for i in ids
         ]
         content = {**camera, "near": near, "far": far, "frames": frames}
-        (out / name).write_text(json.dumps(content, indent=2) + "\n")
+        write_file(out / name, json.dumps(content, indent=2) + "\n")
     info.update(
         written=True,
         files=list(TRANSFORMS),
@@ -265,19 +284,19 @@ def write_transforms(reconstruction: Reconstruction, dataset, out, ground_truth=
     )
 
     if ground_truth is not None:
-        _write_ground_truth(Path(ground_truth), out, with_image, split_of, paths)
+        if truth is None:
+            from data_synthetic.building import load_ground_truth
+
+            truth = load_ground_truth(Path(ground_truth).parent)
+        _write_ground_truth(truth, out, with_image, split_of, paths)
         info["files"].append(GROUND_TRUTH)
     return info
 
 
-def _write_ground_truth(path: Path, out: Path, image_ids, split_of, paths) -> None:
+def _write_ground_truth(truth: dict, out: Path, image_ids, split_of, paths) -> None:
     """``out/ground_truth.json``: the true camera and poses of the frames ``image_ids``."""
-    from data_synthetic.building import load_ground_truth
-
-    truth = load_ground_truth(path.parent)
-    raw = json.loads(path.read_text())
     width, height = (int(v) for v in truth["image_size"])
-    camera = _camera_keys(truth["K"], width, height, raw.get("k1", 0.0), raw.get("k2", 0.0))
+    camera = _camera_keys(truth["K"], width, height, *truth["distortion"])
     pose = {
         int(i): (C, R) for i, C, R in zip(truth["image_id"], truth["C"], truth["R"], strict=True)
     }
@@ -297,4 +316,4 @@ def _write_ground_truth(path: Path, out: Path, image_ids, split_of, paths) -> No
         "a similarity transform away)",
         "frames": frames,
     }
-    (out / GROUND_TRUTH).write_text(json.dumps(content, indent=2) + "\n")
+    write_file(out / GROUND_TRUTH, json.dumps(content, indent=2) + "\n")

@@ -61,8 +61,9 @@ Public API
     files + 1), the highest image id seen and the highest image file present (an image
     id beyond the first and the last is an error, see above); pass ``n_images`` to fix
     it, and an image id beyond it is then an error.
-``read_image(path) -> (H, W, 3) uint8``
-    read an image file; an unreadable one raises :class:`DatasetFormatError` naming it.
+``read_image(path) -> (H, W, 3) uint8``, ``read_image_size(path) -> (W, H)``
+    read an image file, or only its size from its header; an unreadable one raises
+    :class:`DatasetFormatError` naming it.
 ``SfMDataset``
     the tracks as flat arrays, one entry per row and one per observation (a row with
     ``n = 3`` gives 3 observations: its own ``u v`` in image ``I`` and its two triples).
@@ -75,6 +76,9 @@ Public API
     ``rows x n_images``); ``load_image(i) -> (H, W, 3) uint8``.
 ``write_sfm_dataset(folder, K, rows, *, n_images=None) -> None``
     write ``calibration.txt`` and ``matching1.txt ... matching{N-1}.txt``.
+``write_file(path, content) -> Path``
+    write text (``\n`` line ends) or bytes; an ``OSError`` (a full disk, say) is raised
+    again with the file's path in its message. Every writer of the SfM outputs uses it.
 """
 
 from __future__ import annotations
@@ -93,6 +97,8 @@ __all__ = [
     "SfMDataset",
     "load_sfm_dataset",
     "read_image",
+    "read_image_size",
+    "write_file",
     "write_sfm_dataset",
 ]
 
@@ -233,6 +239,31 @@ def _first_line(error: BaseException) -> str:
     return (str(error).strip().splitlines() or [type(error).__name__])[0]
 
 
+def _unreadable(path: Path, error: BaseException) -> DatasetFormatError:
+    return DatasetFormatError(f"{path}: cannot be read as an image: {_first_line(error)}")
+
+
+# What image decoders raise on a truncated or corrupt file.
+_DECODE_ERRORS = (OSError, ValueError, SyntaxError, EOFError)
+
+
+def read_image_size(path) -> tuple[int, int]:
+    """``(W, H)`` of an image file, from its header (imageio's ``improps``); raises
+    :class:`DatasetFormatError` naming the file when it cannot be read."""
+    import imageio.v3 as iio
+
+    path = Path(path)
+    try:
+        shape = iio.improps(path).shape
+    except FileNotFoundError:
+        raise
+    except _DECODE_ERRORS as error:
+        raise _unreadable(path, error) from None
+    if len(shape) < 2:
+        raise DatasetFormatError(f"{path}: expected an image, got shape {shape}")
+    return int(shape[1]), int(shape[0])
+
+
 def read_image(path) -> np.ndarray:
     """An image file as an (H, W, 3) uint8 RGB array, read with imageio.
 
@@ -247,10 +278,8 @@ def read_image(path) -> np.ndarray:
         image = np.asarray(iio.imread(path))
     except FileNotFoundError:
         raise
-    except (OSError, ValueError, SyntaxError, EOFError) as error:  # what decoders raise
-        raise DatasetFormatError(
-            f"{path}: cannot be read as an image: {_first_line(error)}"
-        ) from None
+    except _DECODE_ERRORS as error:
+        raise _unreadable(path, error) from None
     if image.ndim == 2:
         image = np.repeat(image[:, :, None], 3, axis=2)
     if image.ndim != 3 or image.shape[2] not in (3, 4):
@@ -633,6 +662,25 @@ def load_sfm_dataset(folder, *, n_images: int | None = None) -> SfMDataset:
 # ----------------------------------------------------------------------------- writing
 
 
+def write_file(path, content: str | bytes) -> Path:
+    """Write ``content`` into ``path``: text with ``\n`` line ends, or bytes.
+
+    An ``OSError`` raised while writing (a full disk, a read-only folder) is raised again
+    as an ``OSError`` whose message names the file, so that it never reads as a bare "No
+    space left on device".
+    """
+    path = Path(path)
+    try:
+        if isinstance(content, bytes):
+            path.write_bytes(content)
+        else:
+            path.write_text(content, newline="\n")
+    except OSError as error:
+        reason = error.strerror or _first_line(error)
+        raise OSError(f"cannot write {path}: {reason}") from error
+    return path
+
+
 def _format_number(value: float) -> str:
     # Shortest text that reads back to the same float, without an exponent.
     return np.format_float_positional(float(value), trim="-")
@@ -710,11 +758,11 @@ def write_sfm_dataset(
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     calibration = "\n".join(" ".join(_format_number(v) for v in row) for row in K) + "\n"
-    (folder / "calibration.txt").write_text(calibration, newline="\n")
+    write_file(folder / "calibration.txt", calibration)
     for I in range(1, n_images):
         lines = lines_by_image.get(I, [])
         text = f"nFeatures: {len(lines)}\n" + "".join(line + "\n" for line in lines)
-        (folder / f"matching{I}.txt").write_text(text, newline="\n")
+        write_file(folder / f"matching{I}.txt", text)
     for path in folder.iterdir():
         match = _MATCHING.match(path.name)
         if match and int(match.group(1)) >= n_images and path.is_file():
