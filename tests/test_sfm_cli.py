@@ -803,3 +803,43 @@ def test_a_failed_commit_puts_the_old_result_back(tmp_path, capsys, solutions, m
     monkeypatch.setattr(os, "replace", fail_on_report)
     assert last_line(*sfm(capsys, data, "--out", out)) == "course sfm: cannot move it"
     assert folder_state(out) == before
+
+
+def broken_truth(edit):
+    truth = json.loads((BUNDLED_DIR / "ground_truth.json").read_text())
+    edit(truth)
+    return truth
+
+
+BAD_TRUTHS = {
+    "another object": (lambda t: t.clear() or t.update(x=1), "missing key 'seed'"),
+    "no cameras": (lambda t: t.pop("cameras"), "missing key 'cameras'"),
+    "a camera without R": (lambda t: t["cameras"][2].pop("R"), "cameras[2] has no 'R'"),
+    "a 2x3 K": (lambda t: t["K"].pop(), "K must be 3 x 3, got shape (2, 3)"),
+    "a ragged X": (lambda t: t["points"]["X"][5].pop(), "points' X is not an array of numbers"),
+    "a point id out of range": (
+        lambda t: t["matching"][1]["point_id"].__setitem__(0, 10**6),
+        "a point id is outside 0..",
+    ),
+    "an outlier list short": (
+        lambda t: t["matching"][0]["outlier"].pop(),
+        "matching1.txt's outlier must have one list per row",
+    ),
+    "a repeated camera": (
+        lambda t: t["cameras"][1].__setitem__("image_id", 1),
+        "an image id appears twice in 'cameras'",
+    ),
+}
+
+
+@pytest.mark.parametrize("edit, message", BAD_TRUTHS.values(), ids=BAD_TRUTHS.keys())
+def test_load_ground_truth_names_the_file_and_the_problem(tmp_path, edit, message):
+    from course.provided.sfm_dataset import DatasetFormatError
+    from data_synthetic.building import load_ground_truth
+
+    (tmp_path / "ground_truth.json").write_text(json.dumps(broken_truth(edit)))
+    with pytest.raises(DatasetFormatError, match=re.escape(f"ground_truth.json: {message}")):
+        load_ground_truth(tmp_path)
+    (tmp_path / "ground_truth.json").write_text('{\n  "seed": 0,\n  oops\n}\n')
+    with pytest.raises(DatasetFormatError, match=r"ground_truth\.json, line 3: not valid JSON"):
+        load_ground_truth(tmp_path)
