@@ -65,12 +65,18 @@ problems", 2004, sec. 3.2 (the update of lambda used here).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 import scipy.linalg
 
-from course.provided.checks import check_array, check_same_length
+from course.provided.checks import (
+    check_array,
+    check_intrinsics,
+    check_positive_finite,
+    check_positive_int,
+    check_same_length,
+)
 
 # Levenberg-Marquardt settings, as Ceres' defaults: the first damping factor (the inverse
 # of its initial trust region radius) and the clamp on the diagonal of J^T J used as D.
@@ -100,9 +106,10 @@ def build_visibility_matrix(
         observation listed twice is simply True.
 
     Raises:
-        ValueError: if the index arrays are not 1-D integer arrays of the same length, an
-        index is out of range (negative indices are not allowed: they would wrap around),
-        or a count is negative.
+        ValueError: if the index arrays are not 1-D integer arrays of the same length (bool,
+        float, numeric strings and complex values are refused), an index is out of range
+        (negative indices are not allowed: they would wrap around), or a count is not an
+        integer >= 0 (a bool or a float such as 3.0 is refused).
     """
     raise NotImplementedError("build_visibility_matrix in course/sfm/bundle_adjustment.py is not implemented yet")
 
@@ -199,18 +206,21 @@ def bundle_adjustment(
         Cs: (n_c, 3) initial camera centres; Rs: (n_c, 3, 3) initial world-to-camera
             rotations, ``x ~ K R (X - C)``.
         X: (n_p, 3) initial points.
-        K: (3, 3) intrinsics, shared by all cameras, last row (0, 0, 1); kept fixed.
+        K: (3, 3) intrinsics, shared by all cameras, invertible, last row (0, 0, 1); kept
+            fixed.
         camera_idx, point_idx: (O,) integer camera and point of each observation.
         uv: (O, 2) observed pixels ``[u, v]``.
-        fixed_cameras: indices of the cameras whose pose is held (at least one). With a
-            single fixed camera f the scale is held too: camera k, the camera farthest from
-            f (the lowest index on a tie), keeps coordinate ``a = argmax |C_k - C_f|`` of
-            its centre at its initial value.
-        max_iterations: the most Levenberg-Marquardt iterations (linear solves).
+        fixed_cameras: a sequence of the indices of the cameras whose pose is held (at
+            least one), e.g. ``(0,)``, not a bare int. With a single fixed camera f the
+            scale is held too: camera k, the camera farthest from f (the lowest index on a
+            tie), keeps coordinate ``a = argmax |C_k - C_f|`` of its centre at its initial
+            value.
+        max_iterations: the most Levenberg-Marquardt iterations (linear solves), an
+            integer >= 1.
         function_tolerance: stop when an accepted step lowers the cost by less than this
-            fraction of it.
+            fraction of it; a finite number >= 0 (0: never stop for this reason).
         parameter_tolerance: stop when a step is shorter than this times the size of the
-            parameters.
+            parameters; a finite number >= 0 (0: never stop for this reason).
 
     Returns:
         ``(Cs, Rs, X, info)``: the refined centres (n_c, 3), rotations (n_c, 3, 3)
@@ -227,8 +237,14 @@ def bundle_adjustment(
           held, or None when two or more cameras are fixed.
 
     Raises:
-        ValueError: on bad shapes, NaN, no observations, indices out of range, rotations
-        that are not rotations, no fixed camera, a point with fewer than 2 observations,
-        a point behind a camera that observes it, or cameras k and f at the same centre.
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), no observations, indices out of range or not integers, rotations that
+        are not rotations (all zeros included), a ``K`` that is all zeros, singular or
+        whose last row is not ``(0, 0, 1)``, a ``fixed_cameras`` that is not a sequence
+        (e.g. a bare int) or names no camera, a ``max_iterations`` that is not an integer
+        >= 1 (a bool or a float such as 2.0 is refused), a ``function_tolerance`` or
+        ``parameter_tolerance`` that is not a finite number >= 0, a point with fewer than
+        2 observations, a point behind a camera that observes it, or cameras k and f at
+        the same centre.
     """
     raise NotImplementedError("bundle_adjustment in course/sfm/bundle_adjustment.py is not implemented yet")

@@ -32,7 +32,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from course.provided.checks import check_array, check_rng, check_same_length
+from course.provided.checks import (
+    check_array,
+    check_intrinsics,
+    check_positive_finite,
+    check_positive_int,
+    check_probability,
+    check_rng,
+    check_same_length,
+)
 from course.provided.geometry import (
     depth,
     project,
@@ -53,15 +61,17 @@ def linear_pnp(X: np.ndarray, x: np.ndarray, K: np.ndarray) -> tuple[np.ndarray,
     Args:
         X: (N, 3) world points, N >= 6, not all on one plane.
         x: (N, 2) their pixels in the image.
-        K: (3, 3) intrinsics.
+        K: (3, 3) intrinsics, invertible, last row ``(0, 0, 1)``.
 
     Returns:
         ``(C, R)``: the camera centre C (3,) and the world-to-camera rotation R (3, 3),
         orthonormal with ``det(R) = +1``, with ``x ~ K R (X - C)``.
 
     Raises:
-        ValueError: on bad shapes, NaN, fewer than 6 correspondences, or points that do
-        not determine the camera (e.g. all on one plane or one line).
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), fewer than 6 correspondences, a ``K`` that is all zeros, singular or
+        whose last row is not ``(0, 0, 1)``, or points that do not determine the camera
+        (e.g. all on one plane or one line).
 
     Steps: normalise the pixels with ``K^-1`` and condition the 3D points (centroid at 0,
     mean distance sqrt 3), solve ``A p = 0`` by SVD for ``P_n = [M | p4]``, undo the
@@ -70,8 +80,9 @@ def linear_pnp(X: np.ndarray, x: np.ndarray, K: np.ndarray) -> tuple[np.ndarray,
     ``t``, and return ``C = -R^T t``. (The course text divides by the largest singular
     value: exact without noise, a little less accurate with it.)
     """
-    # Hint: check_array(X, "X", (None, 3), min_rows=6) validates; build A with two rows
-    # per point, take the right singular vector of A's smallest singular value.
+    # Hint: check_array(X, "X", (None, 3), min_rows=6) and check_intrinsics(K) validate;
+    # build A with two rows per point, take the right singular vector of A's smallest
+    # singular value.
     raise NotImplementedError("linear_pnp in course/sfm/pnp.py is not implemented yet")
 
 
@@ -89,16 +100,17 @@ def pnp_ransac(
     Args:
         X: (N, 3) world points, N >= 6.
         x: (N, 2) their pixels.
-        K: (3, 3) intrinsics.
+        K: (3, 3) intrinsics, invertible, last row ``(0, 0, 1)``.
         threshold: largest reprojection error in pixels of an inlier. With Gaussian noise
             of std sigma per pixel coordinate, the reprojection error of a true
             correspondence under the true pose has a Rayleigh distribution
             (``P(e > t) = exp(-t^2 / (2 sigma^2))``): 4 px keeps 99.97% of them at
             sigma = 1 px and leaves room for the error of triangulated points.
-        max_iters: the most random samples drawn.
+        max_iters: the most random samples drawn, an integer >= 1.
         rng: a numpy Generator, a seed, or None for a fresh generator.
         confidence: stop early once an all-inlier sample of 6 has been drawn with this
-            probability, given the best inlier ratio so far (H&Z eq. 4.18).
+            probability, given the best inlier ratio so far (H&Z eq. 4.18); strictly
+            between 0 and 1.
 
     Returns:
         ``(C, R, inliers)``: the pose refit by ``linear_pnp`` on all the inliers (it is
@@ -107,8 +119,12 @@ def pnp_ransac(
         threshold.
 
     Raises:
-        ValueError: on bad shapes, NaN, fewer than 6 correspondences, a threshold that is
-        not positive, or when no sample has 6 inliers.
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), fewer than 6 correspondences, a ``K`` as ``linear_pnp`` refuses, a
+        ``threshold`` that is not a finite number > 0, a ``max_iters`` that is not an
+        integer >= 1 (a bool or a float such as 2.0 is refused), a ``confidence`` not
+        strictly between 0 and 1 (or NaN), an ``rng`` that is none of the three, or when
+        no sample has 6 inliers.
     """
     # Hint: as get_inliers_ransac in module 2, with linear_pnp on samples of 6,
     # iterations_needed(w, confidence, SAMPLE_SIZE) and depth(C, R, X) > 0 for cheirality.
@@ -128,7 +144,7 @@ def nonlinear_pnp(
     Args:
         X: (N, 3) world points (inliers), N >= 6.
         x: (N, 2) their pixels.
-        K: (3, 3) intrinsics.
+        K: (3, 3) intrinsics, invertible, last row ``(0, 0, 1)``.
         C0: (3,) the starting centre, e.g. from ``pnp_ransac``.
         R0: (3, 3) the starting rotation, world to camera.
 
@@ -137,8 +153,9 @@ def nonlinear_pnp(
         ``det(R) = +1``.
 
     Raises:
-        ValueError: on bad shapes, NaN, fewer than 6 correspondences, or an ``R0`` that
-        is not a rotation.
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), fewer than 6 correspondences, a ``K`` as ``linear_pnp`` refuses, or an
+        ``R0`` that is not a rotation (an all-zero ``R0`` included).
     """
     # Hint: parameters [C, q] (7,); rotation_from_quaternion(q) normalises q; let
     # scipy.optimize.least_squares minimise the flattened pixel residuals (2N,).

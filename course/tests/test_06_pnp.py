@@ -19,7 +19,7 @@ from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.geometry import depth, look_at, project, rotation_angle_deg
 from data_synthetic.scenes import case_rng, multi_view_scene, place_outliers, random_intrinsics
 
-from .common import as_array, describe
+from .common import as_array, as_strings, describe, expect_refusal
 
 pnp = exercise("sfm.pnp")
 points = pytest.mark.points
@@ -695,3 +695,48 @@ def test_nonlinear_pnp_bad_input():
     expect_value_error(f, X, x, K, C, 2.0 * R, case="R0 = 2 R, not a rotation")
     expect_value_error(f, X, x, K, C, -R, case="R0 with det -1")
     expect_value_error(f, X, np.where(np.arange(20)[:, None] == 3, np.nan, x), K, C, R, case="NaN")
+
+
+# --- every function: values that are not real numbers, intrinsics, the options --------
+
+
+@points(1)
+def test_bad_values_are_refused_naming_the_argument():
+    problem = pnp_problem(20, seed=150)
+    X, x, K, C, R = problem.X, problem.x, problem.K, problem.C, problem.R
+    last_row_2 = K.copy()
+    last_row_2[2, 2] = 2.0
+    rank_2 = K.copy()
+    rank_2[1] = K[0]
+    zero = np.zeros((3, 3))
+    for function, rest in (
+        (pnp.linear_pnp, ()),
+        (pnp.pnp_ransac, ()),
+        (pnp.nonlinear_pnp, (C, R)),
+    ):
+        for args, name, case in (
+            ((X, x, zero), "K", "an all-zero K"),
+            ((X, x, last_row_2), "K", "a K with last row (0, 0, 2)"),
+            ((X, x, rank_2), "K", "a singular K with last row (0, 0, 1)"),
+            ((X, x, as_strings(K)), "K", "K as numeric strings"),
+            ((as_strings(X).tolist(), x, K), "X", "X as strings"),
+            ((X, x + 1j, K), "x", "x of complex numbers"),
+        ):
+            expect_refusal(function, *args, *rest, name=name, case=case)
+    for kwargs, name, case in (
+        ({"threshold": np.nan}, "threshold", "threshold=nan"),
+        ({"threshold": np.inf}, "threshold", "threshold=inf"),
+        ({"threshold": -4.0}, "threshold", "threshold=-4"),
+        ({"max_iters": 0}, "max_iters", "max_iters=0"),
+        ({"max_iters": 2.5}, "max_iters", "max_iters=2.5"),
+        ({"max_iters": 100.0}, "max_iters", "max_iters=100.0 (a float)"),
+        ({"max_iters": True}, "max_iters", "max_iters=True"),
+        ({"confidence": 0.0}, "confidence", "confidence=0"),
+        ({"confidence": 1.0}, "confidence", "confidence=1"),
+        ({"confidence": np.nan}, "confidence", "confidence=nan"),
+    ):
+        expect_refusal(pnp.pnp_ransac, X, x, K, name=name, case=case, rng=0, **kwargs)
+    f = pnp.nonlinear_pnp
+    expect_refusal(f, X, x, K, C, zero, name="R0", case="an all-zero R0")
+    expect_refusal(f, X, x, K, as_strings(C), R, name="C0", case="C0 as numeric strings")
+    expect_refusal(f, X, x, K, C, R + 1j, name="R0", case="R0 of complex numbers")

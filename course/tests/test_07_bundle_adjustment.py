@@ -18,7 +18,7 @@ from course.grader import GradingFailure, exercise, expect_value_error
 from course.provided.geometry import project, rotation_angle_deg
 from data_synthetic.scenes import case_rng, multi_view_scene
 
-from .common import as_array, describe
+from .common import as_array, as_strings, describe, expect_refusal
 
 ba = exercise("sfm.bundle_adjustment")
 points = pytest.mark.points
@@ -588,3 +588,51 @@ def test_bad_input_indices():
         ),
     ):
         expect_value_error(f, Cs, Rs, X, *common, cams, pts, scene.uv, case=case, **kwargs)
+
+
+@points(1)
+def test_bad_values_are_refused_naming_the_argument():
+    f = ba.build_visibility_matrix
+    cams, pts = np.array([0, 1, 2]), np.array([0, 1, 1])
+    for args, name, case in (
+        ((cams, pts, 3.0, 2), "n_cameras", "n_cameras=3.0 (a float)"),
+        ((cams, pts, 3, True), "n_points", "n_points=True"),
+        ((cams, pts, "3", 2), "n_cameras", 'n_cameras="3" (a string)'),
+        ((as_strings(cams), pts, 3, 2), "camera_idx", "camera_idx as numeric strings"),
+        ((cams, pts + 0j, 3, 2), "point_idx", "point_idx of complex numbers"),
+    ):
+        expect_refusal(f, *args, name=name, case=case)
+
+    scene, (Cs, Rs, X) = small_problem(seed=87, n_views=3)
+    names = ("Cs", "Rs", "X", "K", "camera_idx", "point_idx", "uv")
+    values = (Cs, Rs, X, scene.K, scene.camera_idx, scene.point_idx, scene.uv)
+    args = dict(zip(names, values, strict=True))
+    last_row_2 = scene.K.copy()
+    last_row_2[2, 2] = 2.0
+    rank_2 = scene.K.copy()
+    rank_2[1] = scene.K[0]
+    zero_rotation = Rs.copy()
+    zero_rotation[1] = 0.0
+    for changes, name, case in (
+        ({"K": np.zeros((3, 3))}, "K", "an all-zero K"),
+        ({"K": last_row_2}, "K", "a K with last row (0, 0, 2)"),
+        ({"K": rank_2}, "K", "a singular K with last row (0, 0, 1)"),
+        ({"K": as_strings(scene.K)}, "K", "K as numeric strings"),
+        ({"Rs": zero_rotation}, "Rs", "an all-zero rotation Rs[1]"),
+        ({"Cs": as_strings(Cs).tolist()}, "Cs", "Cs as strings"),
+        ({"X": X + 1j}, "X", "X of complex numbers"),
+        ({"uv": as_strings(scene.uv)}, "uv", "uv as numeric strings"),
+        ({"fixed_cameras": 0}, "fixed_cameras", "fixed_cameras=0 (an int, not a sequence)"),
+        ({"fixed_cameras": np.int64(1)}, "fixed_cameras", "fixed_cameras=np.int64(1)"),
+        ({"fixed_cameras": (0.0,)}, "fixed_cameras", "fixed_cameras=(0.0,) (a float index)"),
+        ({"max_iterations": 0}, "max_iterations", "max_iterations=0"),
+        ({"max_iterations": -1}, "max_iterations", "max_iterations=-1"),
+        ({"max_iterations": 2.5}, "max_iterations", "max_iterations=2.5"),
+        ({"max_iterations": 20.0}, "max_iterations", "max_iterations=20.0 (a float)"),
+        ({"max_iterations": True}, "max_iterations", "max_iterations=True"),
+        ({"function_tolerance": np.nan}, "function_tolerance", "function_tolerance=nan"),
+        ({"function_tolerance": -1e-6}, "function_tolerance", "function_tolerance=-1e-6"),
+        ({"parameter_tolerance": np.inf}, "parameter_tolerance", "parameter_tolerance=inf"),
+        ({"parameter_tolerance": -1.0}, "parameter_tolerance", "parameter_tolerance=-1"),
+    ):
+        expect_refusal(ba.bundle_adjustment, name=name, case=case, **{**args, **changes})

@@ -62,12 +62,18 @@ problems", 2004, sec. 3.2 (the update of lambda used here).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 import scipy.linalg
 
-from course.provided.checks import check_array, check_same_length
+from course.provided.checks import (
+    check_array,
+    check_intrinsics,
+    check_positive_finite,
+    check_positive_int,
+    check_same_length,
+)
 
 # Levenberg-Marquardt settings, as Ceres' defaults: the first damping factor (the inverse
 # of its initial trust region radius) and the clamp on the diagonal of J^T J used as D.
@@ -95,16 +101,6 @@ def _check_indices(values, name: str, n: int) -> np.ndarray:
     return array.astype(np.int64)
 
 
-def _check_count(value, name: str) -> int:
-    try:
-        count = int(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a non-negative integer, got {value!r}") from None
-    if count != value or count < 0:
-        raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
-    return count
-
-
 # END SOLUTION
 
 
@@ -125,13 +121,14 @@ def build_visibility_matrix(
         observation listed twice is simply True.
 
     Raises:
-        ValueError: if the index arrays are not 1-D integer arrays of the same length, an
-        index is out of range (negative indices are not allowed: they would wrap around),
-        or a count is negative.
+        ValueError: if the index arrays are not 1-D integer arrays of the same length (bool,
+        float, numeric strings and complex values are refused), an index is out of range
+        (negative indices are not allowed: they would wrap around), or a count is not an
+        integer >= 0 (a bool or a float such as 3.0 is refused).
     """
     # BEGIN SOLUTION
-    n_cameras = _check_count(n_cameras, "n_cameras")
-    n_points = _check_count(n_points, "n_points")
+    n_cameras = check_positive_int(n_cameras, "n_cameras", minimum=0)
+    n_points = check_positive_int(n_points, "n_points", minimum=0)
     camera_idx = _check_indices(camera_idx, "camera_idx", n_cameras)
     point_idx = _check_indices(point_idx, "point_idx", n_points)
     check_same_length(camera_idx, point_idx, "camera_idx", "point_idx")
@@ -265,18 +262,21 @@ def bundle_adjustment(
         Cs: (n_c, 3) initial camera centres; Rs: (n_c, 3, 3) initial world-to-camera
             rotations, ``x ~ K R (X - C)``.
         X: (n_p, 3) initial points.
-        K: (3, 3) intrinsics, shared by all cameras, last row (0, 0, 1); kept fixed.
+        K: (3, 3) intrinsics, shared by all cameras, invertible, last row (0, 0, 1); kept
+            fixed.
         camera_idx, point_idx: (O,) integer camera and point of each observation.
         uv: (O, 2) observed pixels ``[u, v]``.
-        fixed_cameras: indices of the cameras whose pose is held (at least one). With a
-            single fixed camera f the scale is held too: camera k, the camera farthest from
-            f (the lowest index on a tie), keeps coordinate ``a = argmax |C_k - C_f|`` of
-            its centre at its initial value.
-        max_iterations: the most Levenberg-Marquardt iterations (linear solves).
+        fixed_cameras: a sequence of the indices of the cameras whose pose is held (at
+            least one), e.g. ``(0,)``, not a bare int. With a single fixed camera f the
+            scale is held too: camera k, the camera farthest from f (the lowest index on a
+            tie), keeps coordinate ``a = argmax |C_k - C_f|`` of its centre at its initial
+            value.
+        max_iterations: the most Levenberg-Marquardt iterations (linear solves), an
+            integer >= 1.
         function_tolerance: stop when an accepted step lowers the cost by less than this
-            fraction of it.
+            fraction of it; a finite number >= 0 (0: never stop for this reason).
         parameter_tolerance: stop when a step is shorter than this times the size of the
-            parameters.
+            parameters; a finite number >= 0 (0: never stop for this reason).
 
     Returns:
         ``(Cs, Rs, X, info)``: the refined centres (n_c, 3), rotations (n_c, 3, 3)
@@ -293,9 +293,15 @@ def bundle_adjustment(
           held, or None when two or more cameras are fixed.
 
     Raises:
-        ValueError: on bad shapes, NaN, no observations, indices out of range, rotations
-        that are not rotations, no fixed camera, a point with fewer than 2 observations,
-        a point behind a camera that observes it, or cameras k and f at the same centre.
+        ValueError: on bad shapes, NaN, values that are not real numbers (numeric strings,
+        complex), no observations, indices out of range or not integers, rotations that
+        are not rotations (all zeros included), a ``K`` that is all zeros, singular or
+        whose last row is not ``(0, 0, 1)``, a ``fixed_cameras`` that is not a sequence
+        (e.g. a bare int) or names no camera, a ``max_iterations`` that is not an integer
+        >= 1 (a bool or a float such as 2.0 is refused), a ``function_tolerance`` or
+        ``parameter_tolerance`` that is not a finite number >= 0, a point with fewer than
+        2 observations, a point behind a camera that observes it, or cameras k and f at
+        the same centre.
     """
     # BEGIN SOLUTION
     Cs = check_array(Cs, "Cs", (None, 3), min_rows=1)
@@ -303,9 +309,7 @@ def bundle_adjustment(
     Rs = check_array(Rs, "Rs", (n_cameras, 3, 3))
     X = check_array(X, "X", (None, 3), min_rows=1)
     n_points = len(X)
-    K = check_array(K, "K", (3, 3))
-    if K[2, 0] != 0 or K[2, 1] != 0 or K[2, 2] <= 0:
-        raise ValueError(f"K must have last row (0, 0, k) with k > 0, got {K[2]}")
+    K = check_intrinsics(K)
     K = K / K[2, 2]
     uv = check_array(uv, "uv", (None, 2), min_rows=1)
     camera_idx = _check_indices(camera_idx, "camera_idx", n_cameras)
@@ -316,6 +320,15 @@ def bundle_adjustment(
     bad = np.flatnonzero(~orthonormal | (np.linalg.det(Rs) < 0))
     if len(bad):
         raise ValueError(f"Rs[{bad[0]}] is not a rotation (R R^T = I and det R = +1 needed)")
+    if (
+        isinstance(fixed_cameras, str | bytes)
+        or not isinstance(fixed_cameras, Iterable)
+        or (isinstance(fixed_cameras, np.ndarray) and fixed_cameras.ndim == 0)
+    ):
+        raise ValueError(
+            "fixed_cameras must be a sequence of camera indices, e.g. (0,), got "
+            f"{type(fixed_cameras).__name__} {fixed_cameras!r}"
+        )
     fixed = _check_indices(list(fixed_cameras), "fixed_cameras", n_cameras)
     if len(fixed) == 0:
         raise ValueError("fixed_cameras must name at least one camera: the gauge is free")
@@ -323,6 +336,11 @@ def bundle_adjustment(
     if counts.min() < 2:
         j = int(np.argmin(counts))
         raise ValueError(f"every point needs at least 2 observations; point {j} has {counts[j]}")
+    max_iterations = check_positive_int(max_iterations, "max_iterations")
+    function_tolerance = check_positive_finite(function_tolerance, "function_tolerance", zero=True)
+    parameter_tolerance = check_positive_finite(
+        parameter_tolerance, "parameter_tolerance", zero=True
+    )
 
     # Sort the observations by point (reduced_camera_matrix needs it, and the sums over
     # each point's observations become sums of contiguous runs); the order of the
