@@ -68,7 +68,12 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm.auto import tqdm
 
-from course.provided.checks import check_rng
+from course.provided.checks import (
+    check_intrinsics,
+    check_positive_finite,
+    check_positive_int,
+    check_rng,
+)
 from course.provided.geometry import depth, project
 from course.provided.reconstruction import Reconstruction, StageRecord
 from course.provided.sfm_dataset import SfMDataset
@@ -149,8 +154,10 @@ def ransac_on_all_pairs(
     Args:
         dataset: the tracks (``dataset.pairs()`` lists the pairs, ``dataset.pair(i, j)``
             gives their matches).
-        threshold: RANSAC's threshold on the Sampson distance, in pixels.
-        min_matches: pairs with fewer matches (or fewer than 8) are skipped.
+        threshold: RANSAC's threshold on the Sampson distance, in pixels, a finite
+            number > 0.
+        min_matches: pairs with fewer matches (or fewer than 8) are skipped; an integer
+            >= 0.
         rng: one generator for all the pairs, in the order of ``dataset.pairs()``.
         progress: show a progress bar.
 
@@ -158,6 +165,13 @@ def ransac_on_all_pairs(
         ``{(i, j): PairMatches}`` for every pair with ``i < j`` that has enough matches and
         for which RANSAC found a model (a pair where RANSAC raises ``ValueError`` is left
         out).
+
+    Raises:
+        ValueError: when ``dataset`` is not an ``SfMDataset``, ``threshold`` is not a
+        finite number > 0, ``min_matches`` is not an integer >= 0 (a bool or a float such
+        as 30.0 is refused), or ``rng`` is none of a Generator, a seed or None. The
+        options are checked before any pair is tried, so that a bad one is not mistaken
+        for pairs without a model.
     """
     raise NotImplementedError("ransac_on_all_pairs in course/sfm/pipeline.py is not implemented yet")
 
@@ -179,14 +193,17 @@ def choose_initial_pair(
 
     Args:
         pairs: the output of :func:`ransac_on_all_pairs`.
-        K: (3, 3) intrinsics.
-        min_angle_deg: the smallest median triangulation angle of an initial pair.
+        K: (3, 3) intrinsics, invertible, last row ``(0, 0, 1)``.
+        min_angle_deg: the smallest median triangulation angle of an initial pair, in
+            degrees, a finite number > 0.
 
     Returns:
         ``(i, j)``, a key of ``pairs``.
 
     Raises:
-        ValueError: when ``pairs`` is empty.
+        ValueError: when ``pairs`` is empty or no pair gives a two-view reconstruction, ``K``
+        is not a (3, 3) array of real numbers, is all zeros, singular or has a last row
+        other than ``(0, 0, 1)``, or ``min_angle_deg`` is not a finite number > 0.
     """
     raise NotImplementedError("choose_initial_pair in course/sfm/pipeline.py is not implemented yet")
 
@@ -221,10 +238,11 @@ def reconstruct(
     Args:
         dataset: a course dataset (``course.provided.sfm_dataset.load_sfm_dataset``).
         ransac_threshold_px: RANSAC's Sampson-distance threshold for F, pixels.
-        min_matches: image pairs with fewer matches are not used.
+        min_matches: image pairs with fewer matches are not used (an integer >= 0).
         min_initial_angle_deg: the initial pair's smallest median triangulation angle.
         pnp_threshold_px: PnP RANSAC's reprojection-error threshold, pixels.
-        min_pnp_points: an image needs this many PnP inliers to be registered.
+        min_pnp_points: an image needs this many PnP inliers to be registered (an
+            integer >= 6, PnP's sample).
         max_reprojection_px: observations with a larger reprojection error are dropped.
         min_angle_deg: points whose widest triangulation angle is smaller are dropped.
         bundle_adjust: ``"each"`` (after every registration) or ``"end"`` (once, after
@@ -244,8 +262,14 @@ def reconstruct(
         pair, from nonlinear PnP for the others).
 
     Raises:
-        ValueError: when ``dataset`` is not an ``SfMDataset``, an option is out of range,
-        or no image pair has enough matches to start.
+        ValueError: when ``dataset`` is not an ``SfMDataset``, a threshold or angle
+        (``ransac_threshold_px``, ``min_initial_angle_deg``, ``pnp_threshold_px``,
+        ``max_reprojection_px``, ``min_angle_deg``) is not a finite number > 0,
+        ``min_matches`` is not an integer >= 0 or ``min_pnp_points`` an integer >= 6 (a
+        bool or a float is refused), ``bundle_adjust`` is neither ``"each"`` nor ``"end"``,
+        ``rng`` is none of a Generator, a seed or None, or no image pair has enough
+        matches to start. The options are checked before any work is done, each
+        message naming its option.
     """
     # Hints: keep the state in arrays over the dataset's rows and observations: the point
     # of each row (-1 while it has none), which observations support their row's point,

@@ -28,7 +28,7 @@ from course.provided.reconstruction import Reconstruction, StageRecord
 from course.provided.sfm_dataset import load_sfm_dataset, write_sfm_dataset
 from data_synthetic.scenes import case_rng, multi_view_scene, sampson_error_px, two_view_problem
 
-from .common import describe
+from .common import as_strings, describe, expect_refusal
 
 pipeline = exercise("sfm.pipeline")
 points = pytest.mark.points
@@ -582,16 +582,82 @@ def test_bad_input():
         bundle_adjust="sometimes",
         progress=False,
     )
-    # Two images that share only 5 matches: no pair can start the reconstruction.
-    s = multi_view_scene(2, 5, seed=0, dropout=0.0)
-    folder = Path(_FOLDER.name) / "five"
-    write_sfm_dataset(folder, s.K, s.dataset_rows(), n_images=2)
     expect_value_error(
         pipeline.reconstruct,
-        load_sfm_dataset(folder),
+        five_matches(),
         case="a dataset whose only pair has 5 matches",
         progress=False,
     )
+
+
+@cache
+def five_matches():
+    """Two images that share only 5 matches: no pair can start the reconstruction."""
+    s = multi_view_scene(2, 5, seed=0, dropout=0.0)
+    folder = Path(_FOLDER.name) / "five"
+    write_sfm_dataset(folder, s.K, s.dataset_rows(), n_images=2)
+    return load_sfm_dataset(folder)
+
+
+@points(1)
+def test_bad_options_are_refused_naming_the_argument():
+    # The dataset has no pair to start from: an option is refused before any work.
+    dataset = five_matches()
+    for kwargs, name, case in (
+        ({"threshold": np.nan}, "threshold", "threshold=nan"),
+        ({"threshold": 0.0}, "threshold", "threshold=0"),
+        ({"threshold": np.inf}, "threshold", "threshold=inf"),
+        ({"min_matches": 30.0}, "min_matches", "min_matches=30.0 (a float)"),
+        ({"min_matches": -1}, "min_matches", "min_matches=-1"),
+        ({"min_matches": True}, "min_matches", "min_matches=True"),
+    ):
+        expect_refusal(pipeline.ransac_on_all_pairs, dataset, name=name, case=case, rng=0, **kwargs)
+    expect_refusal(
+        pipeline.ransac_on_all_pairs, "data/", name="dataset", case="a folder name, not a dataset"
+    )
+
+    K = np.array([[600.0, 0, 400], [0, 605.0, 300], [0, 0, 1]])
+    problem = two_view_problem(100, K=K, baseline=1.0, seed=4)
+    pairs = {(1, 2): _pair(problem)}
+    last_row_2 = K.copy()
+    last_row_2[2, 2] = 2.0
+    rank_2 = K.copy()
+    rank_2[1] = K[0]
+    for bad_K, kwargs, name, case in (
+        (np.zeros((3, 3)), {}, "K", "an all-zero K"),
+        (last_row_2, {}, "K", "a K with last row (0, 0, 2)"),
+        (rank_2, {}, "K", "a singular K with last row (0, 0, 1)"),
+        (as_strings(K), {}, "K", "K as numeric strings"),
+        (K + 1j, {}, "K", "K of complex numbers"),
+        (K, {"min_angle_deg": np.nan}, "min_angle_deg", "min_angle_deg=nan"),
+        (K, {"min_angle_deg": -4.0}, "min_angle_deg", "min_angle_deg=-4"),
+        (K, {"min_angle_deg": np.inf}, "min_angle_deg", "min_angle_deg=inf"),
+    ):
+        expect_refusal(pipeline.choose_initial_pair, pairs, bad_K, name=name, case=case, **kwargs)
+
+    for option, value in (
+        ("ransac_threshold_px", np.nan),
+        ("ransac_threshold_px", -3.0),
+        ("min_initial_angle_deg", np.nan),
+        ("min_initial_angle_deg", 0.0),
+        ("pnp_threshold_px", np.inf),
+        ("max_reprojection_px", np.nan),
+        ("max_reprojection_px", np.inf),
+        ("min_angle_deg", -1.5),
+        ("min_angle_deg", np.inf),
+        ("min_matches", 30.0),
+        ("min_pnp_points", 5),
+        ("min_pnp_points", 12.5),
+        ("min_pnp_points", True),
+    ):
+        expect_refusal(
+            pipeline.reconstruct,
+            dataset,
+            name=option,
+            case=f"{option}={value!r}",
+            progress=False,
+            **{option: value},
+        )
 
 
 # ----------------------------------------------------------------------------- integration
