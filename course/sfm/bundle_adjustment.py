@@ -77,6 +77,7 @@ from course.provided.checks import (
     check_positive_int,
     check_same_length,
 )
+from course.provided.threads import blas_threads_for_cameras
 
 # Levenberg-Marquardt settings, as Ceres' defaults: the first damping factor (the inverse
 # of its initial trust region radius) and the clamp on the diagonal of J^T J used as D.
@@ -182,6 +183,7 @@ def reduced_camera_matrix(
     raise NotImplementedError("reduced_camera_matrix in course/sfm/bundle_adjustment.py is not implemented yet")
 
 
+@blas_threads_for_cameras  # one BLAS thread for a small reduced system (course/provided)
 def bundle_adjustment(
     Cs: np.ndarray,
     Rs: np.ndarray,

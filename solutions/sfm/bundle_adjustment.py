@@ -74,6 +74,7 @@ from course.provided.checks import (
     check_positive_int,
     check_same_length,
 )
+from course.provided.threads import blas_threads_for_cameras
 
 # Levenberg-Marquardt settings, as Ceres' defaults: the first damping factor (the inverse
 # of its initial trust region radius) and the clamp on the diagonal of J^T J used as D.
@@ -238,6 +239,7 @@ def reduced_camera_matrix(
     # END SOLUTION
 
 
+@blas_threads_for_cameras  # one BLAS thread for a small reduced system (course/provided)
 def bundle_adjustment(
     Cs: np.ndarray,
     Rs: np.ndarray,
