@@ -5,7 +5,9 @@
 Data: the bundled building (5 images, 800 x 600, the course's K), with its default noise
 of 0.5 px per coordinate and 10% outlier matches in the matching files. Three rows:
 
-- ``ours, matching files``: ``solutions.sfm.pipeline.reconstruct`` on the course files;
+- ``ours, matching files``: ``solutions.sfm.pipeline.reconstruct`` on the course files,
+  with the thresholds ``course sfm`` gives it (from the matches' noise, measured by
+  ``course.provided.match_noise``);
 - ``ours, from images``: SIFT tracks of the rendered images
   (``course.provided.features.match_images``, what ``course sfm --from-images`` does),
   then the same pipeline;
@@ -30,9 +32,17 @@ Columns:
   Umeyama alignment of the points (matching files only);
 - ``time``: wall time in seconds (for "from images", feature matching included).
 
-Targets (from the issue): RMS within 10% of the noise level (sigma_hat), rotations
+Then the **real pair**: the Middlebury Motorcycle pair inside scikit-image
+(``data_real.motorcycle``), ``course sfm --from-images`` (the command itself) beside
+pycolmap's mapping of the same two images with the calibration's PINHOLE camera held:
+registered images, points, the rotation error (the truth is the identity), the angle of
+the baseline from +x, and the median relative depth error against the disparity map, at
+the best scale and at the true baseline's.
+
+Targets: RMS within 10% of the noise level (sigma_hat), rotations
 within 0.2 deg and centres within 1% of the scene size, >= 95% of the true points; from
-images, rotations within 0.5 deg.
+images, rotations within 0.5 deg; on the real pair a rotation error of at most 0.03 deg
+and a median depth error of at most 0.3%, and both at most pycolmap's.
 """
 
 from __future__ import annotations
@@ -51,6 +61,7 @@ sys.path.insert(0, str(ROOT))
 
 from course.provided.alignment import pose_errors, reconstruction_accuracy, scene_size  # noqa: E402
 from course.provided.features import match_images  # noqa: E402
+from course.provided.sfm_command import SfMOptions, pipeline_thresholds  # noqa: E402
 from course.provided.sfm_dataset import load_sfm_dataset  # noqa: E402
 from data_synthetic import BUNDLED_DIR  # noqa: E402
 from data_synthetic.building import load_ground_truth  # noqa: E402
@@ -60,8 +71,10 @@ NOISE_PX = 0.5
 
 
 def ours(dataset, truth, seed, with_points: bool) -> dict:
+    """The pipeline as ``course sfm`` runs it: thresholds from the matches' noise."""
     start = time.perf_counter()
-    rec = reconstruct(dataset, rng=seed, progress=False)
+    chosen = pipeline_thresholds(dataset, SfMOptions(), seed)
+    rec = reconstruct(dataset, rng=seed, progress=False, **chosen["pipeline"])
     seconds = time.perf_counter() - start
     summary = rec.summary()
     accuracy = reconstruction_accuracy(rec, truth, dataset if with_points else None)
@@ -79,18 +92,17 @@ def ours(dataset, truth, seed, with_points: bool) -> dict:
     }
 
 
-def colmap(truth, seed) -> dict:
+def colmap_mapping(image_files, K, seed, work: Path):
+    """pycolmap's SIFT, exhaustive matching and incremental mapping of ``image_files``
+    with the PINHOLE camera ``K`` (course pixels) held; returns its largest model."""
     import pycolmap
 
     pycolmap.logging.minloglevel = 2  # warnings and errors only: no per-step log
-    K = truth["K"]
-    work = Path(tempfile.mkdtemp(prefix="bench-sfm-colmap-"))
     images = work / "images"
     images.mkdir()
-    for i in truth["image_id"]:
-        shutil.copy(BUNDLED_DIR / f"{i}.png", images / f"{i}.png")
+    for path in image_files:
+        shutil.copy(path, images / Path(path).name)
     database = work / "database.db"
-    start = time.perf_counter()
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "PINHOLE"
     # COLMAP's pixel centres are at 0.5, the course's at 0: shift the principal point.
@@ -117,11 +129,21 @@ def colmap(truth, seed) -> dict:
     options.random_seed = seed
     options.num_threads = 2
     models = pycolmap.incremental_mapping(database, images, work / "sparse", options)
-    seconds = time.perf_counter() - start
     if not models:
-        shutil.rmtree(work, ignore_errors=True)
         raise RuntimeError("pycolmap's incremental mapper reconstructed nothing")
-    model = max(models.values(), key=lambda m: m.num_reg_images())
+    return max(models.values(), key=lambda m: m.num_reg_images())
+
+
+def colmap(truth, seed) -> dict:
+    work = Path(tempfile.mkdtemp(prefix="bench-sfm-colmap-"))
+    start = time.perf_counter()
+    try:
+        files = [BUNDLED_DIR / f"{i}.png" for i in truth["image_id"]]
+        model = colmap_mapping(files, truth["K"], seed, work)
+    except RuntimeError:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    seconds = time.perf_counter() - start
 
     ids, Cs, Rs, errors = [], [], [], []
     for image in model.images.values():
@@ -159,6 +181,71 @@ def colmap(truth, seed) -> dict:
     }  # fmt: skip
 
 
+def real_pair(seed, with_colmap: bool) -> dict:
+    """The Motorcycle pair (data_real): ``course sfm --from-images`` and pycolmap."""
+    from course import impl
+    from course.provided.sfm_command import reconstruct_dataset
+    from data_real.motorcycle import K as MOTORCYCLE_K
+    from data_real.motorcycle import model_accuracy, write_motorcycle
+
+    impl.use_solutions()
+    rows = {}
+    with tempfile.TemporaryDirectory(prefix="bench-sfm-motorcycle-") as work:
+        work = Path(work)
+        data = write_motorcycle(work / "data")
+        start = time.perf_counter()
+        report = reconstruct_dataset(data, work / "ours", from_images=True, seed=seed)
+        rows["ours, course sfm"] = {**model_accuracy(work / "ours" / "sparse"),
+                                    "seconds": time.perf_counter() - start,
+                                    "sigma": report["thresholds"]["noise"]["sigma_px"]}  # fmt: skip
+        if with_colmap:
+            start = time.perf_counter()
+            (work / "colmap").mkdir()
+            model = colmap_mapping([data / "1.png", data / "2.png"], MOTORCYCLE_K, seed,
+                                   work / "colmap")  # fmt: skip
+            seconds = time.perf_counter() - start
+            (work / "colmap_text").mkdir()
+            model.write_text(str(work / "colmap_text"))
+            rows["pycolmap"] = {**model_accuracy(work / "colmap_text"), "seconds": seconds}
+    return rows
+
+
+def print_real_pair(rows: dict) -> None:
+    print("\nThe Motorcycle pair (Middlebury 2014 in scikit-image, 710 x 500, rectified):")
+    header = (f"{'method':<24} {'images':>6} {'points':>6} {'rot deg':>8} {'baseline deg':>12} "
+              f"{'depth err':>9} {'at true B':>9} {'time s':>7}")  # fmt: skip
+    print(header)
+    print("-" * len(header))
+    for name, r in rows.items():
+        if "rotation_deg" not in r:
+            print(f"{name:<24} registered {r['registered']}: no pair to measure")
+            continue
+        depth, at_baseline = r["depth_error_median"], r["depth_error_median_true_baseline"]
+        print(f"{name:<24} {len(r['registered']):>4}/2 {r['points']:>6} {r['rotation_deg']:>8.4f} "
+              f"{r['baseline_deg']:>12.4f} {100 * depth:>8.3f}% {100 * at_baseline:>8.3f}% "
+              f"{r['seconds']:>7.2f}")  # fmt: skip
+    ours = rows["ours, course sfm"]
+    print(f"matches' noise measured by course sfm: {ours['sigma']:.3f} px per coordinate; "
+          "depth err: median relative error at the best scale (at true B: at the true "
+          "baseline's)")  # fmt: skip
+    if "rotation_deg" in ours:
+        targets = [
+            ("rotation within 0.03 deg", ours["rotation_deg"] <= 0.03),
+            ("median depth error within 0.3%", ours["depth_error_median"] <= 0.003),
+        ]
+        colmap = rows.get("pycolmap", {})
+        if "rotation_deg" in colmap:
+            targets += [
+                ("rotation at most pycolmap's", ours["rotation_deg"] <= colmap["rotation_deg"]),
+                (
+                    "depth error at most pycolmap's",
+                    ours["depth_error_median"] <= colmap["depth_error_median"],
+                ),
+            ]
+        for name, ok in targets:
+            print(f"{'PASS' if ok else 'FAIL'}  real pair: {name}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seed", type=int, default=0, help="seed of every random choice")
@@ -184,6 +271,16 @@ def main() -> None:
             print("pycolmap is not installed (pip install -e '.[bench]'): its row is left out")
         else:
             rows["pycolmap, from images"] = colmap(truth, args.seed)
+
+    colmap_available = False
+    if not args.no_colmap:
+        try:
+            import pycolmap  # noqa: F401
+
+            colmap_available = True
+        except ImportError:
+            pass
+    pair_rows = real_pair(args.seed, colmap_available)
 
     header = (
         f"{'method':<24} {'images':>6} {'points':>6} {'track':>5} {'RMS/coord':>9} "
@@ -225,6 +322,8 @@ def main() -> None:
     print()
     for name, ok, value in targets:
         print(f"{'PASS' if ok else 'FAIL'}  {name}: {value}")
+
+    print_real_pair(pair_rows)
 
     print("\nstages, ours on the matching files:")
     print(f"{'stage':<25} {'images':<12} {'mean px':>8} {'RMS px':>8} {'points':>7} {'obs':>7}")

@@ -15,6 +15,7 @@ the command's job (``course sfm``: ``course.provided.sfm_command``).
 from __future__ import annotations
 
 import argparse
+import math
 import subprocess
 import sys
 from collections.abc import Callable
@@ -142,6 +143,49 @@ def build_parser() -> argparse.ArgumentParser:
         "folder's matching files",
     )
     sfm.add_argument("--seed", type=int, default=0, help="seed of every random choice")
+
+    def positive(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"must be finite and > 0, got {text}")
+        return value
+
+    def count(text: str) -> int:
+        if not text.isdigit():
+            raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+        return int(text)
+
+    tuning = sfm.add_argument_group(
+        "thresholds and matching (defaults: see course/provided/sfm_command.py)"
+    )
+    tuning.add_argument("--ransac-threshold", type=positive, default=None, metavar="PX",
+                        help="RANSAC's Sampson threshold for F (default: 3 times the "
+                             "matches' noise, measured on the data)")  # fmt: skip
+    tuning.add_argument("--reprojection-threshold", type=positive, default=None, metavar="PX",
+                        help="PnP's threshold and the largest reprojection error kept "
+                             "(default: 4 times the measured noise)")  # fmt: skip
+    tuning.add_argument("--min-angle", type=positive, default=None, metavar="DEG",
+                        help="drop points whose widest triangulation angle is smaller "
+                             "(default: 1.5)")  # fmt: skip
+    tuning.add_argument(
+        "--ratio",
+        type=positive,
+        default=None,
+        help="--from-images: Lowe's ratio test (default: 0.8)",
+    )
+    tuning.add_argument(
+        "--max-features",
+        type=count,
+        default=None,
+        metavar="N",
+        help="--from-images: keypoints kept per image, 0 for all (default)",
+    )
+    tuning.add_argument("--contrast-threshold", type=positive, default=None, metavar="C",
+                        help="--from-images: SIFT's contrast threshold (default: 0.02, "
+                             "COLMAP's)")  # fmt: skip
     _common(sfm)
     _nerf_commands(commands)
     _scnerf_commands(commands)

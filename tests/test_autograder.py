@@ -25,6 +25,23 @@ def stub_run():
     return grade(ROOT)
 
 
+def test_the_readme_gives_each_modules_points(reference_run):
+    # The README's table of modules states the points each is worth: the grader's own.
+    graded: dict[int, float] = {}
+    for test in reference_run.results["tests"]:
+        module = int(re.match(r"Module (\d+):", test["name"]).group(1))
+        graded[module] = graded.get(module, 0.0) + test["max_score"]
+    table = {}
+    for line in (ROOT / "README.md").read_text().splitlines():
+        row = re.match(r"\| (\d+) .*\| (\d+) \|$", line)
+        if row:
+            table[int(row.group(1))] = float(row.group(2))
+    total = re.search(r"^\| all \d+ modules \| \| \| (\d+) \|$",
+                      (ROOT / "README.md").read_text(), re.M)  # fmt: skip
+    assert table == graded
+    assert total and float(total.group(1)) == sum(graded.values())
+
+
 def test_reference_scores_full_marks(reference_run):
     failed = [
         t["name"] + ": " + t["output"]

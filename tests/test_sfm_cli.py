@@ -121,7 +121,11 @@ def test_the_colmap_model_is_the_reconstruction(building_run):
 
     done, out = building_run
     assert done.returncode == 0, done.stderr[-3000:]
-    rec = reconstruct(load_sfm_dataset(BUNDLED_DIR), rng=0, progress=False)
+    # With the thresholds the report says the command chose (from the matches' noise).
+    chosen = json.loads((out / "report.json").read_text())["thresholds"]["pipeline"]
+    assert set(chosen) == {"ransac_threshold_px", "pnp_threshold_px", "max_reprojection_px",
+                           "min_angle_deg"}  # fmt: skip
+    rec = reconstruct(load_sfm_dataset(BUNDLED_DIR), rng=0, progress=False, **chosen)
     model = read_colmap_text(out / "sparse")
     assert sorted(model.images) == sorted(rec.image_ids.tolist())
     for k, image_id in enumerate(rec.image_ids):

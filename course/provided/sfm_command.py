@@ -70,7 +70,8 @@ from data_synthetic.building import load_ground_truth
 from .. import impl
 from .alignment import reconstruction_accuracy
 from .colmap_io import write_colmap_text, write_ply
-from .features import find_images, match_images
+from .features import CONTRAST_THRESHOLD, find_images, match_images
+from .match_noise import match_noise, thresholds
 from .nerf_export import write_transforms
 from .reconstruction import Reconstruction
 from .sfm_dataset import (
@@ -95,10 +96,87 @@ OUTPUTS = (
 STAGING_PREFIX = ".course-sfm-"
 
 
+@dataclasses.dataclass(frozen=True)
+class SfMOptions:
+    """The settings of ``course sfm`` (its command-line options), with their defaults.
+
+    Attributes:
+        ransac_threshold_px: RANSAC's Sampson threshold for F; None: 3 times the matches'
+            noise, measured on the data (``course.provided.match_noise``).
+        reprojection_threshold_px: PnP RANSAC's threshold and the largest reprojection
+            error an observation keeps; None: 4 times the measured noise.
+        min_angle_deg: points whose widest triangulation angle is smaller are dropped.
+        ratio, max_features, contrast_threshold: the matching of ``--from-images``
+            (``course.provided.features``): Lowe's ratio, the most keypoints an image
+            keeps (0: all), SIFT's contrast threshold.
+    """
+
+    ransac_threshold_px: float | None = None
+    reprojection_threshold_px: float | None = None
+    min_angle_deg: float = 1.5
+    ratio: float = 0.8
+    max_features: int = 0
+    contrast_threshold: float = CONTRAST_THRESHOLD
+
+    def __post_init__(self) -> None:
+        for name in ("ransac_threshold_px", "reprojection_threshold_px", "min_angle_deg",
+                     "contrast_threshold"):  # fmt: skip
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        if not 0 < self.ratio <= 1:
+            raise ValueError(f"ratio must be in (0, 1], got {self.ratio}")
+        if not 0 < self.contrast_threshold < 1:
+            raise ValueError(f"contrast_threshold must be in (0, 1), got {self.contrast_threshold}")
+        if isinstance(self.max_features, bool) or self.max_features < 0:
+            raise ValueError(f"max_features must be an integer >= 0, got {self.max_features}")
+
+
+def pipeline_thresholds(dataset, options: SfMOptions, seed: int = 0) -> dict:
+    """The thresholds the pipeline gets, and where they came from (``report["thresholds"]``).
+
+    A threshold the options leave at None follows from the matches' noise, measured on the
+    dataset's largest pairs (``course.provided.match_noise``); when it cannot be measured
+    (no pair with 30 matches) the pipeline's own defaults stay, and the pipeline will say
+    what is missing.
+    """
+    noise = None
+    chosen: dict = {}
+    if options.ransac_threshold_px is None or options.reprojection_threshold_px is None:
+        noise = match_noise(dataset, seed=seed)
+        if math.isfinite(noise["sigma_px"]):
+            chosen = thresholds(noise["sigma_px"])
+    if options.ransac_threshold_px is not None:
+        chosen["ransac_threshold_px"] = options.ransac_threshold_px
+    if options.reprojection_threshold_px is not None:
+        chosen["pnp_threshold_px"] = options.reprojection_threshold_px
+        chosen["max_reprojection_px"] = options.reprojection_threshold_px
+    if "ransac_threshold_px" not in chosen:
+        chosen.pop("pnp_threshold_px", None)  # not measured: every default stays
+        chosen.pop("max_reprojection_px", None)
+    return {
+        "pipeline": {**chosen, "min_angle_deg": options.min_angle_deg},
+        "noise": noise,
+        "given": {
+            "ransac_threshold_px": options.ransac_threshold_px,
+            "reprojection_threshold_px": options.reprojection_threshold_px,
+        },
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     """``course sfm``: :func:`reconstruct_dataset`, then print what it found and wrote."""
+    given = {
+        "ransac_threshold_px": args.ransac_threshold,
+        "reprojection_threshold_px": args.reprojection_threshold,
+        "min_angle_deg": args.min_angle,
+        "ratio": args.ratio,
+        "max_features": args.max_features,
+        "contrast_threshold": args.contrast_threshold,
+    }
+    options = SfMOptions(**{k: v for k, v in given.items() if v is not None})
     report = reconstruct_dataset(
-        args.data_dir, args.out, from_images=args.from_images, seed=args.seed
+        args.data_dir, args.out, from_images=args.from_images, seed=args.seed, options=options
     )
     for line in summary_lines(report, Path(args.out)):
         print(line)
@@ -106,12 +184,19 @@ def run(args: argparse.Namespace) -> int:
 
 
 def reconstruct_dataset(
-    data_dir: str | Path, out: str | Path, from_images: bool = False, seed: int = 0
+    data_dir: str | Path,
+    out: str | Path,
+    from_images: bool = False,
+    seed: int = 0,
+    options: SfMOptions | None = None,
 ) -> dict:
     """Reconstruct ``data_dir`` and write ``out/sparse/``, ``out/points.ply``,
     ``out/transforms_{train,test}.json`` (with images), ``out/ground_truth.json`` (with
     images and a ground truth) and ``out/report.json`` (see the module's docstring);
     return the report.
+
+    ``options`` (:class:`SfMOptions`) sets the thresholds and the matching; by default
+    the thresholds follow from the matches' measured noise.
 
     The report is returned as it is built, with NumPy types and NaN where there is no
     value; ``report.json`` holds it as strict JSON (NaN and inf as null). On failure,
@@ -132,7 +217,7 @@ def reconstruct_dataset(
     keep: set[Path] = set()
     held = _HeldSigint()
     try:
-        report, stage = _reconstruct(data, out, from_images, seed)
+        report, stage = _reconstruct(data, out, from_images, seed, options or SfMOptions())
         with held:
             _commit(stage, out, keep)
     except BaseException:
@@ -267,6 +352,17 @@ def summary_lines(report: dict, out: Path) -> list[str]:
         f"{final['n_points']} points; final reprojection error {final['mean_px']:.3f} px "
         f"mean, {final['rms_px']:.3f} px RMS"
     ]
+    chosen = report.get("thresholds")
+    if chosen and "ransac_threshold_px" in chosen["pipeline"]:
+        p, noise = chosen["pipeline"], chosen["noise"]
+        measured = (f" (the matches' noise: {noise['sigma_px']:.3f} px per coordinate)"
+                    if noise and math.isfinite(noise["sigma_px"]) else "")  # fmt: skip
+        reprojection = p.get("max_reprojection_px")
+        lines.append(
+            f"thresholds: RANSAC {p['ransac_threshold_px']:.3g} px, reprojection "
+            + (f"{reprojection:.3g} px" if reprojection else "the pipeline's default")
+            + measured
+        )
     if accuracy:
         lines.append(
             f"against the ground truth: rotation error at most "
@@ -297,7 +393,9 @@ def summary_lines(report: dict, out: Path) -> list[str]:
     return lines
 
 
-def _reconstruct(data: Path, out: Path, from_images: bool, seed: int) -> tuple[dict, Path]:
+def _reconstruct(
+    data: Path, out: Path, from_images: bool, seed: int, options: SfMOptions
+) -> tuple[dict, Path]:
     """The work of :func:`reconstruct_dataset`, which cleans up after it when it fails:
     check the input, reconstruct, and write every output into a staging folder inside
     ``out``. Returns the report and that folder, for :func:`_commit`."""
@@ -317,7 +415,10 @@ def _reconstruct(data: Path, out: Path, from_images: bool, seed: int) -> tuple[d
             read_image(path)
         out.mkdir(parents=True, exist_ok=True)
         stage = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out))
-        features = match_images(data, stage / "matching")
+        features = match_images(
+            data, stage / "matching", ratio=options.ratio, max_features=options.max_features,
+            contrast_threshold=options.contrast_threshold,
+        )  # fmt: skip
         dataset = load_sfm_dataset(stage / "matching", n_images=max(images))
         # The tracks live in OUT/matching/, the images stay where they are.
         dataset = dataclasses.replace(
@@ -336,7 +437,10 @@ def _reconstruct(data: Path, out: Path, from_images: bool, seed: int) -> tuple[d
         stage = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out))
 
     start = time.perf_counter()
-    reconstruction = pipeline.reconstruct(dataset, rng=seed)
+    chosen = pipeline_thresholds(dataset, options, seed)
+    seconds["noise"] = time.perf_counter() - start
+    start = time.perf_counter()
+    reconstruction = pipeline.reconstruct(dataset, rng=seed, **chosen["pipeline"])
     seconds["reconstruction"] = time.perf_counter() - start
     if not isinstance(reconstruction, Reconstruction):
         raise ValueError(
@@ -380,6 +484,7 @@ def _reconstruct(data: Path, out: Path, from_images: bool, seed: int) -> tuple[d
         ),
         "info": reconstruction.info,
         "features": features,
+        "thresholds": chosen,
         "stages": reconstruction.stage_table(),
         "final": reconstruction.summary(),
         "accuracy": accuracy,
