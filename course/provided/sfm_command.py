@@ -20,7 +20,9 @@ matched first into ``OUT/matching/``), and writes
 - ``OUT/report.json``: the reprojection error after every stage, the final one, the
   seconds of every step, when ``DATA_DIR`` has ``ground_truth.json`` the accuracy, and
   under ``nerf`` what went into the transforms files (the split, near and far, the
-  images left out: unregistered or without a file).
+  images left out: unregistered or without a file); under ``warnings`` what the pipeline
+  found doubtful about its result (``info["warnings"]``: an initial pair of too narrow a
+  baseline, images left unregistered), which the summary prints too.
 
 It never changes a file of ``DATA_DIR``: before anything is written it refuses an
 ``OUT`` that is ``DATA_DIR`` itself (its ``ground_truth.json`` would be overwritten), or
@@ -345,13 +347,15 @@ def _commit(stage: Path, out: Path, keep: set) -> None:
 
 def summary_lines(report: dict, out: Path) -> list[str]:
     """What ``course sfm`` prints once ``report`` (from :func:`reconstruct_dataset`) is
-    written into ``out``: the counts, the final error, the accuracy if known, the files."""
+    written into ``out``: the counts, the final error, the pipeline's warnings, the
+    accuracy if known, the files."""
     final, accuracy = report["final"], report["accuracy"]
     lines = [
         f"registered {final['n_images']} of {report['n_images']} images, "
         f"{final['n_points']} points; final reprojection error {final['mean_px']:.3f} px "
         f"mean, {final['rms_px']:.3f} px RMS"
     ]
+    lines += [f"warning: {warning}" for warning in report.get("warnings", [])]
     chosen = report.get("thresholds")
     if chosen and "ransac_threshold_px" in chosen["pipeline"]:
         p, noise = chosen["pipeline"], chosen["noise"]
@@ -483,6 +487,7 @@ def _reconstruct(
             zip(reconstruction.image_ids.tolist(), reconstruction.image_names, strict=True)
         ),
         "info": reconstruction.info,
+        "warnings": _warnings(reconstruction.info),
         "features": features,
         "thresholds": chosen,
         "stages": reconstruction.stage_table(),
@@ -495,6 +500,14 @@ def _reconstruct(
     }  # fmt: skip
     write_file(stage / "report.json", json.dumps(_jsonable(report), indent=2) + "\n")
     return report, stage
+
+
+def _warnings(info) -> list[str]:
+    """The pipeline's ``info["warnings"]``, each as one line; [] when it reports none."""
+    warnings = info.get("warnings") if isinstance(info, dict) else None
+    if not isinstance(warnings, list | tuple):
+        return []
+    return [" ".join(str(warning).split()) for warning in warnings]
 
 
 def _one_image_size(data: Path, images: dict) -> tuple[int, int] | None:

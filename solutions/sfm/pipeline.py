@@ -6,13 +6,17 @@ and COLMAP):
 
 1. **RANSAC on every pair** of images with enough matches (module 2): a fundamental
    matrix and the inlier mask per pair. A match that RANSAC rejects in a pair is never
-   used for that pair.
-2. **The initial pair**: the two views the reconstruction starts from must have many
-   inliers *and* a wide enough baseline; a pair with (almost) no translation has an F
-   that carries no depth, and points triangulated from it are nearly at infinity. The
-   pipeline takes the pair with the most inliers among those whose *median triangulation
-   angle* (the angle at each point between the rays to the two cameras, after a trial
-   reconstruction of the pair) is at least ``min_initial_angle_deg``.
+   used for that pair. Beside F, each pair gets a homography and a verdict on its
+   geometry (``course.provided.two_view.classify_pair``, as COLMAP's two-view geometry):
+   *general*, or *planar*, *panoramic* or *collinear* when a homography, a pure rotation
+   or a line explains more than 80% of F's inliers.
+2. **The initial pair**: the two views the reconstruction starts from must have a general
+   geometry, many inliers *and* a wide enough baseline; a pair with (almost) no
+   translation has an F that carries no depth, and points triangulated from it are nearly
+   at infinity. The pipeline takes the pair with the most inliers among the general ones
+   whose *median triangulation angle* (the angle at each point between the rays to the two
+   cameras, after a trial reconstruction of the pair) is at least
+   ``min_initial_angle_deg``.
 3. **Two views**: E from F (module 3), the four poses, linear triangulation and the
    cheirality test (module 4), nonlinear triangulation (module 5). Camera 1 of the pair
    is the world frame (``C = 0, R = I``) and ``|C2| = 1`` fixes the scale.
@@ -48,6 +52,28 @@ BA runs after every registration (``bundle_adjust="each"``, the default) or once
 the last one (``"end"``). The first camera of the initial pair is always held fixed (the
 gauge: it stays at ``C = 0, R = I``), and module 7 also holds the scale.
 
+**Degenerate scenes** are said, never reconstructed into a confident wrong model:
+
+- *an error* (``ValueError``, which ``course sfm`` turns into one line and exit status 2)
+  when no pair is general: every pair is planar (a façade: the 8-point system has rank 6
+  on coplanar points, a family of F fits, and the pose from F is arbitrary), panoramic
+  (the camera only turned, or the points are so far away that no parallax exceeds the
+  noise) or collinear (points on one line decide neither F nor a homography). The
+  message names the configuration and the pairs. A model started from such a pair would
+  be a guess.
+- *a warning* in ``info["warnings"]`` (one sentence each; ``course sfm`` prints them and
+  writes them into ``report.json``) when the result is right as far as it goes but
+  weaker than asked: the initial pair's median triangulation angle is below
+  ``min_initial_angle_deg`` because no general pair has a wider one (the depths are
+  poorly determined), or an image is left unregistered, with the reason (too few 2D-3D
+  matches, or none that one PnP pose explains; when its pairs with the registered images
+  are planar, that its points lie on one plane, where linear PnP's DLT is undetermined).
+
+A planar or panoramic pair still gives new points once both its images are registered
+(their poses then come from elsewhere), and an image whose points lie on a plane is
+registered only by a PnP pose that explains them: the pose of a calibrated camera from
+a plane is unique, the trouble is only the start from F.
+
 Conventions: poses ``(C, R)``, ``x ~ K R (X - C)``; pixels ``[u, v]`` (OpenCV); image ids
 1-based as in the dataset; every random choice comes from the one ``rng``, so a seed
 gives the same reconstruction every time.
@@ -74,6 +100,7 @@ from course.provided.checks import (
 from course.provided.geometry import depth, project
 from course.provided.reconstruction import Reconstruction, StageRecord
 from course.provided.sfm_dataset import SfMDataset
+from course.provided.two_view import PairGeometry, classify_pair, degenerate_pairs_message
 
 from .bundle_adjustment import bundle_adjustment
 from .essential import essential_matrix_from_fundamental_matrix, extract_camera_pose
@@ -95,6 +122,9 @@ class PairMatches:
         x_i, x_j: (M, 2) the pixels of those rows in images i and j.
         F: (3, 3) RANSAC's fundamental matrix, ``x_j^T F x_i = 0``.
         inliers: (M,) bool, RANSAC's inlier mask.
+        geometry: what the matches decide (``course.provided.two_view.classify_pair``):
+            ``geometry.config`` is ``"general"``, ``"planar"``, ``"panoramic"`` or
+            ``"collinear"``; None when the pair was not classified (taken as general).
     """
 
     i: int
@@ -104,10 +134,16 @@ class PairMatches:
     x_j: np.ndarray
     F: np.ndarray
     inliers: np.ndarray
+    geometry: PairGeometry | None = None
 
     @property
     def n_inliers(self) -> int:
         return int(np.sum(self.inliers))
+
+    @property
+    def config(self) -> str:
+        """``geometry.config``, or ``"general"`` when the pair was not classified."""
+        return "general" if self.geometry is None else self.geometry.config
 
 
 def observation_table(dataset: SfMDataset) -> np.ndarray:
@@ -146,7 +182,13 @@ def ransac_on_all_pairs(
     rng: np.random.Generator | int | None = None,
     progress: bool = False,
 ) -> dict[tuple[int, int], PairMatches]:
-    """Step 1: RANSAC (module 2) on every image pair with at least ``min_matches`` matches.
+    """Step 1: RANSAC (module 2) on every image pair with at least ``min_matches`` matches,
+    and each pair's two-view geometry.
+
+    After RANSAC, ``course.provided.two_view.classify_pair(x_i, x_j, inliers, dataset.K,
+    threshold)`` (provided) fits a homography beside F and tells whether the pair is
+    general, or planar, panoramic (no baseline) or collinear, where F does not decide
+    the relative pose; its result goes into ``PairMatches.geometry``.
 
     Args:
         dataset: the tracks (``dataset.pairs()`` lists the pairs, ``dataset.pair(i, j)``
@@ -161,7 +203,7 @@ def ransac_on_all_pairs(
     Returns:
         ``{(i, j): PairMatches}`` for every pair with ``i < j`` that has enough matches and
         for which RANSAC found a model (a pair where RANSAC raises ``ValueError`` is left
-        out).
+        out), with its ``geometry``.
 
     Raises:
         ValueError: when ``dataset`` is not an ``SfMDataset``, ``threshold`` is not a
@@ -186,7 +228,9 @@ def ransac_on_all_pairs(
             F, inliers = get_inliers_ransac(x_i, x_j, threshold=threshold, rng=rng)
         except ValueError:  # no consensus: the pair says nothing reliable
             continue
-        results[(i, j)] = PairMatches(i, j, rows, x_i, x_j, F, np.asarray(inliers, dtype=bool))
+        inliers = np.asarray(inliers, dtype=bool)
+        geometry = classify_pair(x_i, x_j, inliers, dataset.K, threshold)
+        results[(i, j)] = PairMatches(i, j, rows, x_i, x_j, F, inliers, geometry)
     return results
     # END SOLUTION
 
@@ -197,14 +241,19 @@ def choose_initial_pair(
     *,
     min_angle_deg: float = 4.0,
 ) -> tuple[int, int]:
-    """Step 2: the pair to start from: many inliers and a wide enough baseline.
+    """Step 2: the pair to start from: a general geometry, many inliers and a wide enough
+    baseline.
 
-    For each pair, reconstruct it on a trial basis from its RANSAC inliers (E from F, the
-    four poses, linear triangulation, cheirality) and take the median triangulation angle
-    of the points in front of both cameras (:func:`triangulation_angles`). Among the pairs
-    whose median angle is at least ``min_angle_deg``, return the one with the most
-    inliers (ties: the smaller ``(i, j)``). When no pair reaches the angle, return the
-    pair with the largest median angle.
+    Only a pair whose geometry is general (``pm.config == "general"``) can start: on a
+    planar pair a family of F fits the matches (the 8-point system has rank 6), on a
+    panoramic one there is no baseline, on a collinear one nothing is determined, so the
+    pose from F would be arbitrary. For each general pair, reconstruct it on a trial basis
+    from its RANSAC inliers (E from F, the four poses, linear triangulation, cheirality)
+    and take the median triangulation angle of the points in front of both cameras
+    (:func:`triangulation_angles`). Among the pairs whose median angle is at least
+    ``min_angle_deg``, return the one with the most inliers (ties: the smaller
+    ``(i, j)``). When no pair reaches the angle, return the pair with the largest median
+    angle.
 
     Args:
         pairs: the output of :func:`ransac_on_all_pairs`.
@@ -216,17 +265,23 @@ def choose_initial_pair(
         ``(i, j)``, a key of ``pairs``.
 
     Raises:
-        ValueError: when ``pairs`` is empty or no pair gives a two-view reconstruction, ``K``
-        is not a (3, 3) array of real numbers, is all zeros, singular or has a last row
-        other than ``(0, 0, 1)``, or ``min_angle_deg`` is not a finite number > 0.
+        ValueError: when ``pairs`` is empty, no pair is general (the message,
+        ``course.provided.two_view.degenerate_pairs_message({key: pm.config})``, names
+        the pairs' configurations: planar, panoramic, collinear), or no general pair gives
+        a two-view reconstruction, ``K`` is not a (3, 3) array of real numbers, is all
+        zeros, singular or has a last row other than ``(0, 0, 1)``, or ``min_angle_deg``
+        is not a finite number > 0.
     """
     # BEGIN SOLUTION
     K = check_intrinsics(K)
     min_angle_deg = check_positive_finite(min_angle_deg, "min_angle_deg")
     if not pairs:
         raise ValueError("no image pair has enough matches to start the reconstruction")
+    general = {key: pm for key, pm in pairs.items() if pm.config == "general"}
+    if not general:  # F decides no pair's pose: say why rather than guess one
+        raise ValueError(degenerate_pairs_message({key: pm.config for key, pm in pairs.items()}))
     angles = {}
-    for key, pm in pairs.items():
+    for key, pm in general.items():
         x_i, x_j = pm.x_i[pm.inliers], pm.x_j[pm.inliers]
         try:
             C, R, X = _two_view_candidates(pm.F, K, x_i, x_j)
@@ -277,6 +332,7 @@ class _Builder:
         self.used = np.zeros(len(dataset.obs_row), dtype=bool)
         self.stages: list[StageRecord] = []
         self.registration_poses: dict[int, tuple] = {}  # as first estimated, before BA
+        self.failures: dict[int, str] = {}  # why an image's last registration failed
 
     # -- bookkeeping
 
@@ -411,7 +467,10 @@ class _Builder:
     def register(self, image, rng) -> bool:
         """PnP RANSAC and nonlinear PnP of ``image``; False when it cannot be registered."""
         rows = np.flatnonzero((self.row_point >= 0) & (self.table[:, image - 1] >= 0))
-        if len(rows) < self.options["min_pnp_points"]:
+        least = self.options["min_pnp_points"]
+        matches = f"its {len(rows)} matches with reconstructed points"
+        if len(rows) < least:
+            self.failures[image] = f"{matches} are fewer than min_pnp_points = {least}"
             return False
         X = self.X[self.row_point[rows]]
         x = self.dataset.obs_uv[self.table[rows, image - 1]]
@@ -420,8 +479,13 @@ class _Builder:
                 X, x, self.K, threshold=self.options["pnp_threshold_px"], rng=rng
             )
         except ValueError:
+            self.failures[image] = f"PnP RANSAC found no pose for {matches}"
             return False
-        if np.sum(inliers) < self.options["min_pnp_points"]:
+        if np.sum(inliers) < least:
+            self.failures[image] = (
+                f"the best PnP pose explains {np.sum(inliers)} of {matches}, fewer than "
+                f"min_pnp_points = {least}"
+            )
             return False
         self.record(
             "linear PnP",
@@ -455,7 +519,7 @@ class _Builder:
         _, _, _, errors = self.errors()
         self.record("after BA", self.order, errors, len(self.X))
 
-    def result(self, pairs, initial) -> Reconstruction:
+    def result(self, pairs, initial, initial_angle, warnings) -> Reconstruction:
         index, point, _, errors = self.errors()
         self.record("final", self.order, errors, len(self.X))
         names = [
@@ -480,8 +544,10 @@ class _Builder:
             image_names=tuple(names),
             info={
                 "initial_pair": list(initial),
+                "initial_pair_angle_deg": initial_angle,
                 "pairs": [
                     {"pair": [i, j], "matches": len(pm.rows), "inliers": pm.n_inliers}
+                    | ({} if pm.geometry is None else pm.geometry.as_dict())
                     for (i, j), pm in pairs.items()
                 ],
                 "not_registered": sorted(
@@ -491,6 +557,7 @@ class _Builder:
                     image: {"C": C.tolist(), "R": R.tolist()}
                     for image, (C, R) in self.registration_poses.items()
                 },
+                "warnings": list(warnings),
             },
         )
 
@@ -543,11 +610,15 @@ def reconstruct(
         registration order (the initial pair first; its first image at ``C = 0, R = I``),
         their poses, the points with their colours and dataset rows, their observations
         (``obs_index`` included: each observation's index in the dataset), and the stage
-        records ending with ``"final"``. ``info`` holds ``initial_pair``, the RANSAC
-        counts per pair (``pairs``), the images that could not be registered
-        (``not_registered``) and each image's pose as first estimated, before any bundle
+        records ending with ``"final"``. ``info`` holds ``initial_pair`` and its median
+        triangulation angle (``initial_pair_angle_deg``), the RANSAC counts and the
+        geometry per pair (``pairs``: ``matches``, ``inliers``, ``config``,
+        ``homography_inliers``, ...), the images that could not be registered
+        (``not_registered``), each image's pose as first estimated, before any bundle
         adjustment (``registration_poses``: ``{id: {"C", "R"}}``, from E for the initial
-        pair, from nonlinear PnP for the others).
+        pair, from nonlinear PnP for the others), and ``warnings``: a list of sentences,
+        one for an initial pair below ``min_initial_angle_deg`` and one for each image
+        left unregistered, with the reason.
 
     Raises:
         ValueError: when ``dataset`` is not an ``SfMDataset``, a threshold or angle
@@ -555,16 +626,18 @@ def reconstruct(
         ``max_reprojection_px``, ``min_angle_deg``) is not a finite number > 0,
         ``min_matches`` is not an integer >= 0 or ``min_pnp_points`` an integer >= 6 (a
         bool or a float is refused), ``bundle_adjust`` is neither ``"each"`` nor ``"end"``,
-        ``rng`` is none of a Generator, a seed or None, or no image pair has enough
-        matches to start. The options are checked before any work is done, each
-        message naming its option.
+        ``rng`` is none of a Generator, a seed or None, no image pair has enough
+        matches to start, or no pair has a general geometry (every one planar, panoramic
+        or collinear: the message of :func:`choose_initial_pair` says which). The options
+        are checked before any work is done, each message naming its option.
     """
     # Hints: keep the state in arrays over the dataset's rows and observations: the point
     # of each row (-1 while it has none), which observations support their row's point,
     # and the poses in registration order; observation_table(dataset) finds a row's
     # observation in an image. Filter before every bundle adjustment (module 7 refuses
     # a point behind a camera or with one observation). StageRecord.from_errors(stage,
-    # images, errors, n_points) makes a stage record.
+    # images, errors, n_points) makes a stage record. Put what makes the result doubtful
+    # into info["warnings"], one sentence each, rather than print it.
     # BEGIN SOLUTION
     if not isinstance(dataset, SfMDataset):
         raise ValueError(f"dataset must be an SfMDataset, got {type(dataset).__name__}")
@@ -595,13 +668,26 @@ def reconstruct(
             f"no image pair has at least {max(min_matches, 8)} matches with a RANSAC "
             "model: nothing to start the reconstruction from"
         )
+    # Only a general pair can start; none: a ValueError that says which configuration.
     i, j = choose_initial_pair(pairs, dataset.K, min_angle_deg=min_initial_angle_deg)
     builder = _Builder(dataset, options)
+    warnings = []
 
     # Two views: camera i is the world frame, camera j from E (|C_j| = 1).
     pm = pairs[(i, j)]
     rows = pm.rows[pm.inliers]
-    C, R, _ = _two_view_candidates(pm.F, dataset.K, pm.x_i[pm.inliers], pm.x_j[pm.inliers])
+    C, R, X = _two_view_candidates(pm.F, dataset.K, pm.x_i[pm.inliers], pm.x_j[pm.inliers])
+    front = (X[:, 2] > 0) & (depth(C, R, X) > 0)
+    angle = 0.0
+    if np.any(front):  # the median angle that choose_initial_pair measured
+        angle = float(np.median(triangulation_angles(np.zeros(3), C, X[front])))
+    if angle < min_initial_angle_deg:  # choose_initial_pair found no wider general pair
+        warnings.append(
+            f"the initial pair {i}-{j} has a median triangulation angle of {angle:.2f} "
+            f"degrees, below min_initial_angle_deg = {min_initial_angle_deg:g}, and no "
+            "general pair has a wider one: its depths, and every pose registered on them, "
+            "are poorly determined"
+        )
     builder.cameras = {i: (np.zeros(3), np.eye(3)), j: (C, R)}
     builder.registration_poses = dict(builder.cameras)
     builder.order = [i, j]
@@ -649,5 +735,14 @@ def reconstruct(
     if bundle_adjust == "end":
         builder.bundle_adjust()
         builder.filter()
-    return builder.result(pairs, (i, j))
+    for k in sorted(left):
+        reason = builder.failures.get(k, "no attempt")
+        partners = [(min(m, k), max(m, k)) for m in builder.order]
+        if {pairs[key].config for key in partners if key in pairs} == {"planar"}:
+            reason += (
+                "; its pairs with the registered images are planar: the points it shares "
+                "with them lie on one plane, where the DLT of linear PnP is undetermined"
+            )
+        warnings.append(f"image {k} is not registered: {reason}")
+    return builder.result(pairs, (i, j), angle, warnings)
     # END SOLUTION
