@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -29,3 +31,18 @@ def project_copy(tmp_path: Path) -> Path:
         shutil.copytree(ROOT / name, copy / name, ignore=ignore)
     shutil.copy(ROOT / "pyproject.toml", copy / "pyproject.toml")
     return copy
+
+
+@pytest.fixture(scope="session")
+def regenerated_data(tmp_path_factory) -> Path:
+    """``course data --out DIR`` run once, as a user runs it: the folder holding the five
+    regenerated datasets (``building``, ``nerf_scene``, ``scnerf_forward``, ``scnerf_object``,
+    ``building_nerf``). Read-only for the tests that compare them with the bundled copies."""
+    out = tmp_path_factory.mktemp("course_data")
+    env = {k: v for k, v in os.environ.items() if k != "COURSE_IMPL"}
+    done = subprocess.run(
+        [sys.executable, "-m", "course", "data", "--out", str(out)],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    return out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -57,8 +58,14 @@ def test_figures_with_the_stubs_marks_every_module_and_exits_0(tmp_path):
 
 
 def test_course_impl_environment_variable_selects_the_reference(tmp_path):
-    done = course("figures", "--out", str(tmp_path), env={"COURSE_IMPL": "solutions"})
+    from data_synthetic import BUNDLED_DIR
+
+    out = tmp_path / "sfm"
+    done = course("sfm", str(BUNDLED_DIR), "--out", str(out), env={"COURSE_IMPL": "solutions"})
     assert done.returncode == 0, done.stderr[-2000:]
+    assert json.loads((out / "report.json").read_text())["implementation"] == "solutions"
+    done = course("sfm", str(BUNDLED_DIR), "--out", str(tmp_path / "stubs"))
+    assert done.returncode == 2 and "not implemented yet" in done.stderr
 
 
 def test_a_bad_course_impl_is_a_one_line_error(tmp_path):
@@ -78,10 +85,14 @@ def test_an_unwritable_output_folder_is_a_one_line_error(tmp_path):
     assert "Traceback" not in done.stderr
 
 
-def test_data_regenerates_the_building(tmp_path):
-    done = course("data", "--out", str(tmp_path))
-    assert done.returncode == 0, done.stderr[-2000:]
-    names = sorted(p.name for p in (tmp_path / "building").iterdir())
+def test_data_regenerates_the_building(regenerated_data):
+    # `course data --out DIR` (run once for the session: the bundled-copy tests of every
+    # dataset compare with the same run) writes every dataset, the building as shipped.
+    folders = sorted(p.name for p in regenerated_data.iterdir())
+    assert folders == sorted(
+        ["building", "nerf_scene", "scnerf_forward", "scnerf_object", "building_nerf"]
+    )
+    names = sorted(p.name for p in (regenerated_data / "building").iterdir())
     expected = ["1.png", "2.png", "3.png", "4.png", "5.png", "calibration.txt"]
     expected += [f"matching{i}.txt" for i in range(1, 5)] + ["ground_truth.json"]
     assert names == sorted(expected)

@@ -12,7 +12,7 @@ import pytest
 
 from course.provided.geometry import depth, fundamental_from_poses, project, rotation_angle_deg
 from course.provided.sfm_dataset import load_sfm_dataset, write_sfm_dataset
-from data_synthetic import BUNDLED_DIR, write_bundled
+from data_synthetic import BUNDLED_DIR
 from data_synthetic.building import COURSE_K, load_ground_truth, write_building
 from data_synthetic.scenes import (
     multi_view_scene,
@@ -224,8 +224,8 @@ def test_multi_view_scene_as_course_dataset(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def regenerated(tmp_path_factory):
-    return write_bundled(tmp_path_factory.mktemp("regenerated"))[0]  # the building
+def regenerated(regenerated_data):
+    return regenerated_data / "building"  # `course data`'s, see tests/conftest.py
 
 
 @pytest.fixture(scope="module")

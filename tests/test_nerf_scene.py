@@ -14,7 +14,6 @@ from data_synthetic.nerf_scene import (
     CAMERA_ANGLE_X,
     PRIMITIVES,
     render_view,
-    write_nerf_scene,
 )
 
 SPLITS = {"train": 100, "val": 10, "test": 20}
@@ -34,8 +33,8 @@ def scene():
 
 
 @pytest.fixture(scope="module")
-def regenerated(tmp_path_factory):
-    return write_nerf_scene(tmp_path_factory.mktemp("nerf") / "nerf_scene")
+def regenerated(regenerated_data):
+    return regenerated_data / "nerf_scene"  # `course data`'s, see tests/conftest.py
 
 
 def test_bundled_copy_is_up_to_date(regenerated):

@@ -185,11 +185,11 @@ def same_json(a, b, where="") -> None:
 
 
 @pytest.mark.parametrize("name", BUNDLED)
-def test_bundled_copy_is_up_to_date(name, tmp_path):
+def test_bundled_copy_is_up_to_date(name, regenerated_data):
     """Regenerating gives the bundled copy: the same files, JSON numbers to the last
     printed digit, depths exactly and pixels within 1 (OpenCV builds the textures and
     samples them, and its SIMD paths may round differently on another CPU)."""
-    old, new = BUNDLED[name], WRITERS[name](tmp_path / name)
+    old, new = BUNDLED[name], regenerated_data / f"scnerf_{name}"  # `course data`'s
     names = files_of(old)
     assert names == files_of(new)
     for file in names:
