@@ -65,14 +65,17 @@ gauge: it stays at ``C = 0, R = I``), and module 7 also holds the scale.
   writes them into ``report.json``) when the result is right as far as it goes but
   weaker than asked: the initial pair's median triangulation angle is below
   ``min_initial_angle_deg`` because no general pair has a wider one (the depths are
-  poorly determined), or an image is left unregistered, with the reason (too few 2D-3D
-  matches, or none that one PnP pose explains; when its pairs with the registered images
-  are planar, that its points lie on one plane, where linear PnP's DLT is undetermined).
+  poorly determined), or an image is left unregistered, with the reason.
 
-A planar or panoramic pair still gives new points once both its images are registered
-(their poses then come from elsewhere), and an image whose points lie on a plane is
-registered only by a PnP pose that explains them: the pose of a calibrated camera from
-a plane is unique, the trouble is only the start from F.
+An image is registered only with a pose the data decide. Its pairs with the registered
+images must not all be planar: its 2D-3D matches would then lie on one plane, where the
+DLT of linear PnP is undetermined (a 4-dimensional family of camera matrices fits them),
+and PnP RANSAC returns a pose fitted to a few chance inliers. (The pose of a calibrated
+camera seen from a plane is unique, but a planar PnP is not part of the course.) And the
+pose after nonlinear PnP must explain ``min_pnp_points`` and a quarter of its 2D-3D
+matches (``MIN_PNP_INLIER_RATIO``, COLMAP's ``abs_pose_min_inlier_ratio``) within
+``pnp_threshold_px``. A planar or panoramic pair still gives new points once both its
+images are registered: their poses then come from elsewhere.
 
 Conventions: poses ``(C, R)``, ``x ~ K R (X - C)``; pixels ``[u, v]`` (OpenCV); image ids
 1-based as in the dataset; every random choice comes from the one ``rng``, so a seed

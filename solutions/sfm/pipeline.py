@@ -65,14 +65,17 @@ gauge: it stays at ``C = 0, R = I``), and module 7 also holds the scale.
   writes them into ``report.json``) when the result is right as far as it goes but
   weaker than asked: the initial pair's median triangulation angle is below
   ``min_initial_angle_deg`` because no general pair has a wider one (the depths are
-  poorly determined), or an image is left unregistered, with the reason (too few 2D-3D
-  matches, or none that one PnP pose explains; when its pairs with the registered images
-  are planar, that its points lie on one plane, where linear PnP's DLT is undetermined).
+  poorly determined), or an image is left unregistered, with the reason.
 
-A planar or panoramic pair still gives new points once both its images are registered
-(their poses then come from elsewhere), and an image whose points lie on a plane is
-registered only by a PnP pose that explains them: the pose of a calibrated camera from
-a plane is unique, the trouble is only the start from F.
+An image is registered only with a pose the data decide. Its pairs with the registered
+images must not all be planar: its 2D-3D matches would then lie on one plane, where the
+DLT of linear PnP is undetermined (a 4-dimensional family of camera matrices fits them),
+and PnP RANSAC returns a pose fitted to a few chance inliers. (The pose of a calibrated
+camera seen from a plane is unique, but a planar PnP is not part of the course.) And the
+pose after nonlinear PnP must explain ``min_pnp_points`` and a quarter of its 2D-3D
+matches (``MIN_PNP_INLIER_RATIO``, COLMAP's ``abs_pose_min_inlier_ratio``) within
+``pnp_threshold_px``. A planar or panoramic pair still gives new points once both its
+images are registered: their poses then come from elsewhere.
 
 Conventions: poses ``(C, R)``, ``x ~ K R (X - C)``; pixels ``[u, v]`` (OpenCV); image ids
 1-based as in the dataset; every random choice comes from the one ``rng``, so a seed
@@ -312,6 +315,11 @@ def _two_view_candidates(F, K, x1, x2):
     return disambiguate_camera_pose(Cs, Rs, Xs)
 
 
+# An image is registered only when its pose explains this fraction of its 2D-3D matches
+# (COLMAP's abs_pose_min_inlier_ratio).
+MIN_PNP_INLIER_RATIO = 0.25
+
+
 class _Builder:
     """The reconstruction while it grows: cameras, points and the observations used.
 
@@ -319,8 +327,9 @@ class _Builder:
     says whether dataset observation o supports its row's point.
     """
 
-    def __init__(self, dataset: SfMDataset, options: dict):
+    def __init__(self, dataset: SfMDataset, options: dict, pairs: dict):
         self.dataset = dataset
+        self.pairs = pairs
         self.K = dataset.K
         self.options = options
         self.table = observation_table(dataset)
@@ -466,6 +475,14 @@ class _Builder:
 
     def register(self, image, rng) -> bool:
         """PnP RANSAC and nonlinear PnP of ``image``; False when it cannot be registered."""
+        partners = [(min(m, image), max(m, image)) for m in self.order]
+        configs = {self.pairs[key].config for key in partners if key in self.pairs}
+        if configs == {"planar"}:
+            self.failures[image] = (
+                "its pairs with the registered images are planar: the points it shares "
+                "with them lie on one plane, where the DLT of linear PnP is undetermined"
+            )
+            return False
         rows = np.flatnonzero((self.row_point >= 0) & (self.table[:, image - 1] >= 0))
         least = self.options["min_pnp_points"]
         matches = f"its {len(rows)} matches with reconstructed points"
@@ -487,19 +504,22 @@ class _Builder:
                 f"min_pnp_points = {least}"
             )
             return False
-        self.record(
-            "linear PnP",
-            (image,),
-            reprojection_errors(self.K, C, R, X[inliers], x[inliers]),
-            np.sum(inliers),
-        )
+        linear_errors = reprojection_errors(self.K, C, R, X[inliers], x[inliers])
         C, R = nonlinear_pnp(X[inliers], x[inliers], self.K, C, R)
-        self.record(
-            "nonlinear PnP",
-            (image,),
-            reprojection_errors(self.K, C, R, X[inliers], x[inliers]),
-            np.sum(inliers),
-        )
+        # The pose must be one the data decide: explain min_pnp_points and a quarter of
+        # the matches after nonlinear PnP. PnP RANSAC's DLT is undetermined on points of
+        # one plane, and a pose fitted to a handful of its chance inliers explains nothing.
+        errors = reprojection_errors(self.K, C, R, X, x)
+        explained = int(np.sum(errors <= self.options["pnp_threshold_px"]))
+        needed = max(least, int(np.ceil(MIN_PNP_INLIER_RATIO * len(rows))))
+        if explained < needed:
+            self.failures[image] = (
+                f"the pose from PnP explains {explained} of {matches}, fewer than "
+                f"{needed} (min_pnp_points = {least}, and a quarter of them)"
+            )
+            return False
+        self.record("linear PnP", (image,), linear_errors, np.sum(inliers))
+        self.record("nonlinear PnP", (image,), errors[inliers], np.sum(inliers))
         self.cameras[image] = (C, R)
         self.registration_poses[image] = (C, R)
         self.order.append(image)
@@ -670,7 +690,7 @@ def reconstruct(
         )
     # Only a general pair can start; none: a ValueError that says which configuration.
     i, j = choose_initial_pair(pairs, dataset.K, min_angle_deg=min_initial_angle_deg)
-    builder = _Builder(dataset, options)
+    builder = _Builder(dataset, options, pairs)
     warnings = []
 
     # Two views: camera i is the world frame, camera j from E (|C_j| = 1).
@@ -736,13 +756,6 @@ def reconstruct(
         builder.bundle_adjust()
         builder.filter()
     for k in sorted(left):
-        reason = builder.failures.get(k, "no attempt")
-        partners = [(min(m, k), max(m, k)) for m in builder.order]
-        if {pairs[key].config for key in partners if key in pairs} == {"planar"}:
-            reason += (
-                "; its pairs with the registered images are planar: the points it shares "
-                "with them lie on one plane, where the DLT of linear PnP is undetermined"
-            )
-        warnings.append(f"image {k} is not registered: {reason}")
+        warnings.append(f"image {k} is not registered: {builder.failures[k]}")
     return builder.result(pairs, (i, j), angle, warnings)
     # END SOLUTION
