@@ -11,6 +11,7 @@ Everything is measured with the grader's own tools (``course.provided.geometry``
 
 from __future__ import annotations
 
+import re
 import tempfile
 from functools import cache
 from pathlib import Path
@@ -588,6 +589,41 @@ def test_bad_input():
         case="a dataset whose only pair has 5 matches",
         progress=False,
     )
+    # Every point on one plane: a family of F fits each pair, and a pose from one of them
+    # would be a guess. ransac_on_all_pairs classifies the pairs (classify_pair), and
+    # choose_initial_pair starts only from a general one.
+    case_text = "a façade (every point on one plane, so classify_pair finds every pair planar)"
+    message = expect_value_error(pipeline.reconstruct, facade(), case=case_text, progress=False)
+    if not re.search(r"\bplanar\b", message):
+        raise GradingFailure(
+            f"reconstruct with {case_text} raised ValueError({message!r}); the message should "
+            "say that the pairs are planar (degenerate_pairs_message gives it)"
+        )
+
+
+@cache
+def facade():
+    """The cameras of a multi-view scene looking at points on one vertical plane."""
+    s = multi_view_scene(N_VIEWS, 10, seed=11)
+    rng = case_rng(12)
+    towards = s.Cs.mean(axis=0) * [1.0, 1.0, 0.0]  # from the plane to the cameras
+    normal = towards / np.linalg.norm(towards)
+    side = np.cross([0.0, 0.0, 1.0], normal)
+    ab = rng.uniform(-1.0, 1.0, (400, 2)) * [2.5, 1.5]
+    X = ab[:, :1] * side + ab[:, 1:] * [0.0, 0.0, 1.0]
+    width, height = s.image_size
+    rows = []
+    for p in range(len(X)):  # one row per point, in the file of its first image
+        observations = []
+        for c in range(N_VIEWS):
+            uv = project(s.K, s.Cs[c], s.Rs[c], X[p : p + 1])[0] + rng.normal(0, NOISE_PX, 2)
+            if 8 <= uv[0] <= width - 9 and 8 <= uv[1] <= height - 9:
+                observations.append((c + 1, float(uv[0]), float(uv[1])))
+        if len(observations) >= 2:
+            rows.append((observations[0][0], (128, 128, 128), observations))
+    folder = Path(_FOLDER.name) / "facade"
+    write_sfm_dataset(folder, s.K, rows, n_images=N_VIEWS)
+    return load_sfm_dataset(folder)
 
 
 @cache
