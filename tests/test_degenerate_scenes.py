@@ -350,6 +350,10 @@ def test_the_bundled_buildings_pairs_are_general_far_from_the_limit():
     # A façade with wings, a tower and a porch: at most half of each pair on one plane.
     assert max(pm.geometry.h_ratio for pm in pairs.values()) < 0.5
     assert max(pm.geometry.rotation_ratio for pm in pairs.values()) < 0.2
+    # At the pipeline's default of 3 px (six times the noise) parallax under 5 px looks
+    # like noise, and more of each pair fits one homography; still every pair is general.
+    pairs = ransac_on_all_pairs(dataset, threshold=3.0, rng=0)
+    assert {pm.config for pm in pairs.values()} == {"general"}
 
 
 def test_an_unclassified_pair_is_taken_as_general():
