@@ -14,11 +14,11 @@ then fits one of a family of F that all explain the matches equally well:
   determined.
 
 :func:`classify_pair` tells them apart from the inlier support of each model, as COLMAP's
-two-view geometry does (Schönberger & Frahm, CVPR 2016, sec. 4.2): beside RANSAC's F it
-fits a homography (:func:`homography_inliers`, OpenCV's ``findHomography``), the
-rotation that best maps the homography's inliers (:func:`rotation_inliers`) and the line
-that holds the most matches in each image (:func:`line_inliers`), and compares their
-inlier counts with F's:
+two-view geometry does (Schönberger & Frahm, "Structure-from-Motion Revisited", CVPR
+2016, geometric verification): beside RANSAC's F it fits a homography
+(:func:`homography_inliers`, OpenCV's ``findHomography``), the rotation that best maps
+the homography's inliers (:func:`rotation_inliers`) and the line that holds the most
+matches in each image (:func:`line_inliers`), and compares their inlier counts with F's:
 
 ==============  ===============================================================
 ``collinear``   one line holds more than ``MAX_RATIO`` (0.8) of F's inliers in
@@ -117,6 +117,9 @@ class PairGeometry:
             identity when there is no homography).
         rotation_inliers: (M,) bool, the matches that rotation explains.
         h_ratio, rotation_ratio: their counts over ``n_inliers`` (0 when it is 0).
+            RANSAC draws just enough samples to find, with 99.9% confidence, a
+            homography that holds ``max_ratio`` of F's inliers, so on a general pair
+            ``h_ratio`` may stay below the best homography's.
         line_ratio: the largest fraction of F's inliers on one line, over both images.
     """
 
