@@ -3,7 +3,7 @@
 The release holds ``course/`` as it is (the generated stubs, the provided code, the
 autograder and its tests, the figures) minus the instructor-only modules below, the
 notebooks with their outputs cleared, ``data_synthetic/``, and four files written here:
-``pyproject.toml`` (the project's, without ``solutions*`` among the packages and without
+``pyproject.toml`` (the project's, without ``solutions*`` and ``data_real*`` among the packages and
 the project's test and benchmark extras), a ``Makefile`` with the student targets (setup,
 grade, test, figures; torch installed as the project's Makefile does), ``.gitignore`` and
 a student ``README.md``. There is no ``solutions/``, no ``tests/`` (the project's own),
@@ -224,10 +224,13 @@ def clear_notebook(text: str) -> str:
 
 
 def student_pyproject(text: str) -> str:
-    """The project's pyproject.toml for a release: no solutions package, no project extras."""
+    """The project's pyproject.toml for a release: no solutions or data_real package, no
+    project extras."""
     text, count = re.subn(r'"solutions\*",\s*', "", text)
     if count != 1:
         raise ReleaseError('pyproject.toml: no "solutions*" in the packages to take out')
+    # data_real serves the project's own tests and benchmarks, and is not released.
+    text = re.sub(r',\s*"data_real\*"', "", text)
     text = re.sub(
         r'^description = ".*"$',
         'description = "Structure from Motion implemented by hand: exercises and autograder."',
