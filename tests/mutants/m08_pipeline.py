@@ -99,4 +99,14 @@ MUTANTS = [
         phrase="you returned R^T (camera to world)",
         mistake="the camera-to-world rotation R^T returned for R",
     ),
+    Mutant(
+        id="pipeline-degenerate-pairs-start",
+        module=8,
+        file=FILE,
+        function="choose_initial_pair",
+        find='    general = {key: pm for key, pm in pairs.items() if pm.config == "general"}\n',
+        replace="    general = dict(pairs)\n",
+        phrase="classify_pair finds every pair planar",
+        mistake="the pairs' geometry ignored: a planar pair starts the reconstruction",
+    ),
 ]
