@@ -16,6 +16,10 @@ distance to the epipolar lines. Columns, per scene group and method:
 - clean: the same for the noise-free projections (random scenes only): F's own error;
 - time: the median wall time of one call, and its ratio to ours.
 
+pycolmap runs twice: with its defaults, and with our stopping rule (confidence 0.999, the
+number of samples that confidence needs at the best inlier ratio so far, at most 2,000),
+so that the times compare the same amount of work.
+
 ``--grading N`` also times ``pytest course/ --solutions`` N times (median).
 """
 
@@ -57,14 +61,26 @@ def opencv(method):
     return run
 
 
-def colmap(x1, x2, seed):
-    import pycolmap
+def colmap(matched: bool = False):
+    """pycolmap's LO-RANSAC with its defaults (confidence 0.9999, at least 1,000 samples,
+    the number of samples needed times 3), or (``matched``) with our stopping rule:
+    confidence 0.999, no minimum, the number needed, at most 2,000 samples."""
 
-    options = pycolmap.RANSACOptions()
-    options.max_error = THRESHOLD
-    options.random_seed = seed
-    result = pycolmap.estimate_fundamental_matrix(x1, x2, options)
-    return result["F"], np.asarray(result["inlier_mask"], dtype=bool)
+    def run(x1, x2, seed):
+        import pycolmap
+
+        options = pycolmap.RANSACOptions()
+        options.max_error = THRESHOLD
+        options.random_seed = seed
+        if matched:
+            options.confidence = 0.999
+            options.min_num_trials = 0
+            options.max_num_trials = 2000
+            options.dyn_num_trials_multiplier = 1.0
+        result = pycolmap.estimate_fundamental_matrix(x1, x2, options)
+        return result["F"], np.asarray(result["inlier_mask"], dtype=bool)
+
+    return run
 
 
 def methods() -> dict:
@@ -76,7 +92,8 @@ def methods() -> dict:
     try:
         import pycolmap  # noqa: F401
 
-        table["pycolmap LO-RANSAC"] = colmap
+        table["pycolmap LO-RANSAC"] = colmap()
+        table["pycolmap, our stopping"] = colmap(matched=True)
     except ImportError:
         print("pycolmap is not installed (pip install -e '.[bench]'): its rows are left out")
     return table
