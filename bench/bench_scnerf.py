@@ -343,10 +343,11 @@ def main(argv=None) -> int:
                     folder = write_scnerf_object(scratch / name.split(",")[0], size=size,
                                                  camera=camera)  # fmt: skip
                     scenes.append((f"unseen {name}", folder))
-            rows = {}
-            for name, folder in scenes:
+            kept = results.get("calibration", {})  # the other scenes' rows, same budget
+            rows = dict(kept.get("rows", {})) if kept.get("minutes") == args.minutes else {}
+            for index, (name, folder) in enumerate(scenes):
                 print(f"calibration: {name} ...", flush=True)
-                out = scratch / f"calibration{len(rows)}"
+                out = scratch / f"calibration{index}"
                 m = run_isolated(folder, out, args.minutes, seed=args.seed)
                 b = None
                 if "bound" in parts:
