@@ -92,9 +92,13 @@ def ours(dataset, truth, seed, with_points: bool) -> dict:
     }
 
 
-def colmap_mapping(image_files, K, seed, work: Path):
+def colmap_mapping(image_files, K, seed, work: Path, pair: bool = False):
     """pycolmap's SIFT, exhaustive matching and incremental mapping of ``image_files``
-    with the PINHOLE camera ``K`` (course pixels) held; returns its largest model."""
+    with the PINHOLE camera ``K`` (course pixels) held; returns its largest model.
+
+    ``pair``: a model of two images is kept (COLMAP's ``min_model_size`` is 10) and the
+    initial pair may have a triangulation angle down to 2 degrees (its default, 16, is
+    more than a stereo rig's baseline gives: about 4 degrees on the Motorcycle pair)."""
     import pycolmap
 
     pycolmap.logging.minloglevel = 2  # warnings and errors only: no per-step log
@@ -128,6 +132,9 @@ def colmap_mapping(image_files, K, seed, work: Path):
     options.ba_refine_extra_params = False
     options.random_seed = seed
     options.num_threads = 2
+    if pair:
+        options.min_model_size = 2
+        options.mapper.init_min_tri_angle = 2.0
     models = pycolmap.incremental_mapping(database, images, work / "sparse", options)
     if not models:
         raise RuntimeError("pycolmap's incremental mapper reconstructed nothing")
@@ -201,12 +208,16 @@ def real_pair(seed, with_colmap: bool) -> dict:
         if with_colmap:
             start = time.perf_counter()
             (work / "colmap").mkdir()
-            model = colmap_mapping([data / "1.png", data / "2.png"], MOTORCYCLE_K, seed,
-                                   work / "colmap")  # fmt: skip
-            seconds = time.perf_counter() - start
-            (work / "colmap_text").mkdir()
-            model.write_text(str(work / "colmap_text"))
-            rows["pycolmap"] = {**model_accuracy(work / "colmap_text"), "seconds": seconds}
+            try:
+                model = colmap_mapping([data / "1.png", data / "2.png"], MOTORCYCLE_K, seed,
+                                       work / "colmap", pair=True)  # fmt: skip
+            except RuntimeError as error:
+                rows["pycolmap"] = {"registered": [], "points": 0, "failed": str(error)}
+            else:
+                seconds = time.perf_counter() - start
+                (work / "colmap_text").mkdir()
+                model.write_text(str(work / "colmap_text"))
+                rows["pycolmap"] = {**model_accuracy(work / "colmap_text"), "seconds": seconds}
     return rows
 
 
@@ -218,7 +229,8 @@ def print_real_pair(rows: dict) -> None:
     print("-" * len(header))
     for name, r in rows.items():
         if "rotation_deg" not in r:
-            print(f"{name:<24} registered {r['registered']}: no pair to measure")
+            why = r.get("failed") or f"registered {r['registered']}"
+            print(f"{name:<24} {why}: no pair to measure")
             continue
         depth, at_baseline = r["depth_error_median"], r["depth_error_median_true_baseline"]
         print(f"{name:<24} {len(r['registered']):>4}/2 {r['points']:>6} {r['rotation_deg']:>8.4f} "
