@@ -37,3 +37,13 @@ def grade(project: Path, *args: str, solutions: bool = False, timeout: float = 6
     )
     data = json.loads(results.read_text()) if results.exists() else {}
     return GradingRun(done.returncode, done.stdout + done.stderr, data)
+
+
+def sfm_error_line(status: int, err: str) -> str:
+    """The one error line of a ``course sfm`` run that failed after the work began (progress
+    bars may come before it): exit 2, no traceback, the line last."""
+    assert status == 2, err
+    assert "Traceback" not in err, err
+    lines = [line for line in err.strip().splitlines() if line.startswith("course sfm: ")]
+    assert len(lines) == 1 and err.strip().endswith(lines[0]), err
+    return lines[0]

@@ -42,6 +42,8 @@ from data_synthetic.building import COURSE_K, IMAGE_SIZE
 from data_synthetic.scenes import pure_rotation_problem, two_view_problem
 from solutions.sfm.pipeline import PairMatches, choose_initial_pair, ransac_on_all_pairs
 
+from .helpers import sfm_error_line
+
 N_VIEWS = 5
 NOISE_PX = 0.5
 OUTLIER_FRACTION = 0.05
@@ -226,15 +228,6 @@ def run(scenes, tmp_path_factory, monkeypatch, capsys):
     return sfm
 
 
-def error_line(status: int, err: str) -> str:
-    """The one error line of a failed run (progress bars may come before it)."""
-    assert status == 2, err
-    assert "Traceback" not in err, err
-    lines = [line for line in err.strip().splitlines() if line.startswith("course sfm: ")]
-    assert len(lines) == 1 and err.strip().endswith(lines[0]), err
-    return lines[0]
-
-
 # ----------------------------------------------------------------------------- course sfm
 
 DEGENERATE = {
@@ -248,7 +241,7 @@ DEGENERATE = {
 @pytest.mark.parametrize("kind", DEGENERATE)
 def test_a_degenerate_scene_is_a_one_line_error_and_no_model(run, kind):
     status, out, err, folder = run(kind)
-    line = error_line(status, err)
+    line = sfm_error_line(status, err)
     which, why = DEGENERATE[kind]
     assert line.startswith(f"course sfm: {START}{which}: {why}"), line
     assert not folder.exists()  # nothing written: no model to mistake for a result
@@ -317,7 +310,7 @@ def test_a_narrow_baseline_is_reconstructed_with_a_warning(run):
 def test_no_scene_gives_a_wrong_model_with_exit_0_and_no_warning(run, kind):
     status, out, err, folder = run(kind)
     if status != 0:
-        assert START in error_line(status, err)
+        assert START in sfm_error_line(status, err)
         return
     report = json.loads((folder / "report.json").read_text())
     if not report["warnings"]:

@@ -22,6 +22,7 @@ from data_synthetic import BUNDLED_DIR
 from data_synthetic.building import COURSE_K
 from data_synthetic.scenes import multi_view_scene
 
+from .helpers import sfm_error_line
 from .test_cli import course
 
 
@@ -430,15 +431,6 @@ def only_line(status: int, err: str) -> str:
     return lines[0]
 
 
-def last_line(status: int, err: str) -> str:
-    """The error line of a failure after the work began (progress bars come before it)."""
-    assert status == 2, err
-    assert "Traceback" not in err, err
-    lines = [line for line in err.strip().splitlines() if line.startswith("course sfm: ")]
-    assert len(lines) == 1 and err.strip().endswith(lines[0]), err
-    return lines[0]
-
-
 def folder_state(folder) -> dict[str, bytes | None]:
     """Every entry under ``folder``: its bytes (a file) or None (a folder)."""
     return {
@@ -691,7 +683,7 @@ def test_a_full_disk_names_the_file_and_leaves_the_old_result(
         return write_text(self, *args, **kwargs)
 
     monkeypatch.setattr(Path, "write_text", full)
-    line = last_line(*sfm(capsys, data, "--out", out))
+    line = sfm_error_line(*sfm(capsys, data, "--out", out))
     assert re.fullmatch(
         rf"course sfm: cannot write {re.escape(str(out))}/\.course-sfm-\w+/sparse/"
         r"points3D\.txt: No space left on device",
@@ -723,7 +715,7 @@ def test_an_interrupted_run_leaves_the_old_result(tmp_path, capsys, solutions, m
         raise KeyboardInterrupt  # Ctrl-C while the new model is being written
 
     monkeypatch.setattr(command, "write_ply", interrupted)
-    assert last_line(*sfm(capsys, data, "--out", out)) == "course sfm: interrupted"
+    assert sfm_error_line(*sfm(capsys, data, "--out", out)) == "course sfm: interrupted"
     assert folder_state(out) == before  # no staging folder left, nothing mixed
 
 
@@ -745,7 +737,7 @@ def test_ctrl_c_during_the_commit_waits_for_it(tmp_path, capsys, solutions, monk
         replace(source, target)
 
     monkeypatch.setattr(os, "replace", replace_then_ctrl_c)
-    assert last_line(*sfm(capsys, data, "--out", out)) == "course sfm: interrupted"
+    assert sfm_error_line(*sfm(capsys, data, "--out", out)) == "course sfm: interrupted"
     monkeypatch.undo()
     # The commit went to its end: the new result, whole, and the old entries that the new
     # run does not write (ground_truth.json, matching/: no truth, no --from-images) gone.
@@ -805,7 +797,7 @@ def test_a_failed_commit_puts_the_old_result_back(tmp_path, capsys, solutions, m
         replace(source, target)
 
     monkeypatch.setattr(os, "replace", fail_on_report)
-    assert last_line(*sfm(capsys, data, "--out", out)) == "course sfm: cannot move it"
+    assert sfm_error_line(*sfm(capsys, data, "--out", out)) == "course sfm: cannot move it"
     assert folder_state(out) == before
 
 

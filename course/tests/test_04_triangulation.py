@@ -84,6 +84,21 @@ def four_candidates(C, R) -> tuple[np.ndarray, np.ndarray]:
     return np.array([C, -C, C, -C]), np.array([R, R, twisted, twisted])
 
 
+def candidate_reconstructions(seed: int):
+    """The four poses of a two-view problem's E and the grader's points under each:
+    ``(Cs (4, 3), Rs (4, 3, 3), Xs (4, N, 3))``."""
+    K, C, R, X = relative_scene(two_view_problem(20, seed=seed))
+    Cs, Rs = four_candidates(C, R)
+    x1, x2 = project(K, ORIGIN, IDENTITY, X), project(K, C, R, X)
+    Xs = np.stack(
+        [
+            grader_triangulation(K, ORIGIN, IDENTITY, c, r, x1, x2)
+            for c, r in zip(Cs, Rs, strict=True)
+        ]
+    )
+    return Cs, Rs, Xs
+
+
 def depths(Cs, Rs, Xs) -> tuple[np.ndarray, np.ndarray]:
     """(M, N) depths of the points of each candidate in camera 1 (at the origin) and 2."""
     d1 = np.asarray(Xs)[..., 2]
@@ -457,15 +472,7 @@ def test_depth_is_r3_times_X_minus_C():
 @points(2)
 def test_disambiguate_bad_input_ties_and_degenerate_cases():
     f = triangulation.disambiguate_camera_pose
-    K, C, R, X = relative_scene(two_view_problem(20, seed=7))
-    Cs, Rs = four_candidates(C, R)
-    x1, x2 = project(K, ORIGIN, IDENTITY, X), project(K, C, R, X)
-    Xs = np.stack(
-        [
-            grader_triangulation(K, ORIGIN, IDENTITY, c, r, x1, x2)
-            for c, r in zip(Cs, Rs, strict=True)
-        ]
-    )
+    Cs, Rs, Xs = candidate_reconstructions(seed=7)
     expect_value_error(f, Cs, Rs[:3], Xs, case="4 centres but 3 rotations")
     expect_value_error(f, Cs, Rs, Xs[:3], case="4 candidates but 3 point sets")
     expect_value_error(
@@ -527,15 +534,7 @@ def test_bad_values_are_refused_naming_the_argument():
     for args, name, case in cases:
         expect_refusal(f, *args, name=name, case=case)
 
-    K, C, R, X = relative_scene(two_view_problem(20, seed=45))
-    Cs, Rs = four_candidates(C, R)
-    x1, x2 = project(K, ORIGIN, IDENTITY, X), project(K, C, R, X)
-    Xs = np.stack(
-        [
-            grader_triangulation(K, ORIGIN, IDENTITY, c, r, x1, x2)
-            for c, r in zip(Cs, Rs, strict=True)
-        ]
-    )
+    Cs, Rs, Xs = candidate_reconstructions(seed=45)
     zero_rotation = Rs.copy()
     zero_rotation[2] = 0.0
     f = triangulation.disambiguate_camera_pose
