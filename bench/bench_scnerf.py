@@ -291,6 +291,24 @@ def render(results: dict) -> str:
     return "\n".join(report) + "\n"
 
 
+def _portable(value):
+    """``value`` with the folders of the runs as the dataset's name (``data_synthetic/...``
+    for a bundled one): the results do not depend on where they were computed."""
+    if isinstance(value, dict):
+        return {k: _folder_name(v) if k in ("data", "out") else _portable(v)
+                for k, v in value.items()}  # fmt: skip
+    if isinstance(value, list):
+        return [_portable(v) for v in value]
+    return value
+
+
+def _folder_name(path) -> str:
+    parts = Path(str(path)).parts
+    if "data_synthetic" in parts:
+        return "/".join(parts[parts.index("data_synthetic") :])
+    return Path(str(path)).name
+
+
 def _without_curves(metrics: dict) -> dict:
     return {k: v for k, v in metrics.items() if k != "curve"}
 
@@ -394,7 +412,7 @@ def main(argv=None) -> int:
     text = render(results)
     print(text, flush=True)
     (args.out / "scnerf.md").write_text(text)
-    saved.write_text(json.dumps(results, indent=2, default=str) + "\n")
+    saved.write_text(json.dumps(_portable(results), indent=2, default=str) + "\n")
     print(f"wrote {args.out / 'scnerf.md'} and {saved}")
     return 0
 
