@@ -57,6 +57,7 @@ __all__ = [
     "build_tracks",
     "detect_sift",
     "find_images",
+    "fundamental_usac",
     "match_descriptors",
     "match_images",
     "verify_matches",
@@ -67,8 +68,9 @@ __all__ = [
 # keypoints (2.5k against 3.6k on the Motorcycle pair of data_real).
 CONTRAST_THRESHOLD = 0.02
 # Geometric verification of a pair: the matches that one fundamental matrix explains to
-# this Sampson distance (px), as COLMAP's two-view geometry (4 px, 15 inliers) does
-# before it builds tracks. Loose on purpose: the pipeline's RANSAC judges finely.
+# this distance from their epipolar lines (px), as COLMAP's two-view geometry (4 px, 15
+# inliers) does before it builds tracks. Loose on purpose: the pipeline's RANSAC judges
+# finely.
 VERIFY_THRESHOLD_PX = 4.0
 MIN_VERIFIED = 15
 
@@ -143,6 +145,20 @@ def match_descriptors(
     return matches
 
 
+def fundamental_usac(x1: np.ndarray, x2: np.ndarray, threshold_px: float, seed: int = 0):
+    """One F for the matches ``x1 <-> x2`` (N, 2), N >= 8: OpenCV's ``findFundamentalMat``
+    with ``USAC_ACCURATE`` (RANSAC with local optimisation), ``threshold_px`` the largest
+    distance to the epipolar line. Returns ``(F (3, 3) or None, inliers (N,) bool)``."""
+    cv2.setRNGSeed(int(seed))
+    F, mask = cv2.findFundamentalMat(
+        np.ascontiguousarray(x1, dtype=np.float64), np.ascontiguousarray(x2, dtype=np.float64),
+        cv2.USAC_ACCURATE, float(threshold_px), 0.9999, 10000,
+    )  # fmt: skip
+    if F is None or mask is None or F.shape != (3, 3):
+        return None, np.zeros(len(x1), dtype=bool)
+    return F, mask.ravel().astype(bool)
+
+
 def verify_matches(
     x1: np.ndarray,
     x2: np.ndarray,
@@ -151,22 +167,13 @@ def verify_matches(
     min_inliers: int = MIN_VERIFIED,
     seed: int = 0,
 ) -> np.ndarray:
-    """The (M,) bool mask of the matches that one fundamental matrix explains.
-
-    OpenCV's ``findFundamentalMat`` with ``USAC_ACCURATE`` (RANSAC with local
-    optimisation), ``threshold_px`` the largest distance to the epipolar line; all False
-    when fewer than ``min_inliers`` (at least 8) agree.
+    """The (M,) bool mask of the matches that one fundamental matrix explains
+    (:func:`fundamental_usac`); all False when fewer than ``min_inliers`` (at least 8)
+    agree.
     """
-    keep = np.zeros(len(x1), dtype=bool)
     if len(x1) < max(8, min_inliers):
-        return keep
-    cv2.setRNGSeed(int(seed))
-    _, mask = cv2.findFundamentalMat(
-        np.ascontiguousarray(x1, dtype=np.float64), np.ascontiguousarray(x2, dtype=np.float64),
-        cv2.USAC_ACCURATE, float(threshold_px), 0.9999, 10000,
-    )  # fmt: skip
-    if mask is not None:
-        keep = mask.ravel().astype(bool)
+        return np.zeros(len(x1), dtype=bool)
+    _, keep = fundamental_usac(x1, x2, threshold_px, seed)
     return keep if keep.sum() >= max(8, min_inliers) else np.zeros(len(x1), dtype=bool)
 
 

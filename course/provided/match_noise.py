@@ -24,8 +24,9 @@ gets thresholds above rounding.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
+
+from .features import fundamental_usac
 
 __all__ = ["MIN_SIGMA_PX", "RANSAC_SIGMAS", "REPROJECTION_SIGMAS", "match_noise", "thresholds"]
 
@@ -47,15 +48,8 @@ def sampson_distances(F: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarr
 
 
 def _inlier_distances(x1, x2, threshold: float, seed: int) -> np.ndarray:
-    cv2.setRNGSeed(int(seed))
-    F, mask = cv2.findFundamentalMat(
-        np.ascontiguousarray(x1, dtype=np.float64), np.ascontiguousarray(x2, dtype=np.float64),
-        cv2.USAC_ACCURATE, float(threshold), 0.9999, 10000,
-    )  # fmt: skip
-    if F is None or mask is None or F.shape != (3, 3):
-        return np.zeros(0)
-    inliers = mask.ravel().astype(bool)
-    return sampson_distances(F, x1[inliers], x2[inliers])
+    F, inliers = fundamental_usac(x1, x2, threshold, seed)
+    return np.zeros(0) if F is None else sampson_distances(F, x1[inliers], x2[inliers])
 
 
 def match_noise(dataset, *, max_pairs: int = 10, seed: int = 0) -> dict:
