@@ -43,7 +43,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .features import match_descriptors
+from .features import detect_sift, match_descriptors
 
 DEFAULTS = {
     "max_angle_deg": 45.0,
@@ -108,13 +108,9 @@ def _sift(image: np.ndarray, factor: int, contrast_threshold: float):
     grey = cv2.cvtColor(_to_uint8(image), cv2.COLOR_RGB2GRAY)
     if factor > 1:
         grey = cv2.resize(grey, None, fx=factor, fy=factor, interpolation=cv2.INTER_CUBIC)
-    sift = cv2.SIFT_create(contrastThreshold=contrast_threshold)
-    keypoints, descriptors = sift.detectAndCompute(grey, None)
-    if descriptors is None:
-        return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
-    uv = np.array([k.pt for k in keypoints], dtype=np.float64).reshape(-1, 2)
+    uv, descriptors = detect_sift(grey, contrast_threshold=contrast_threshold)
     # Upsampled pixel k (centre at k in OpenCV's frame) is the original point (k + 0.5) / f.
-    return (uv + 0.5) / factor, descriptors.astype(np.float32)
+    return (uv + 0.5) / factor, descriptors
 
 
 def find_correspondences(images, c2w, **options) -> Correspondences:
