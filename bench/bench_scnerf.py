@@ -18,10 +18,11 @@ other, so rows compare at equal cost. Tables (Markdown) are printed and saved to
 1. **ablation** (the paper's Table 5) on ``scnerf_forward`` from the COLMAP-like start:
    NeRF with the camera frozen; + intrinsics and extrinsics; + distortion and ray
    offsets; + the projected ray distance. PSNR / SSIM on training and held-out views,
-   the projected ray distance (median over the matches), the pixel-ray error, focal and
-   principal point errors, k1, k2, rotation and camera-centre errors. A fifth row, the
-   ceiling, trains with the true camera frozen (a copy of the scene whose transforms hold
-   the truth): the most any calibration can give at that budget.
+   the projected ray distance (median over the matches), the pixel-ray error, both
+   focal lengths' errors, the principal point error, k1, k2, rotation and camera-centre
+   errors. A fifth row, the ceiling, trains with the true camera frozen (a copy of the
+   scene whose transforms hold the truth): the most any calibration can give at that
+   budget.
 2. **object**: the full model on ``scnerf_object``, printed beside its start and beside
    the **bound**: what a bundle adjustment over the whole camera reaches on exact
    correspondences with the measured matching noise (``course.provided.calibration_bound``).
@@ -159,7 +160,8 @@ def _f(value, fmt):
 
 CAMERA_COLUMNS = [
     ("pixel rays (px)", "pixel_ray_error_px", ".2f", 1),
-    ("focal (%)", "focal_error_x", "+.2f", 100),
+    ("fx (%)", "focal_error_x", "+.2f", 100),
+    ("fy (%)", "focal_error_y", "+.2f", 100),
     ("principal pt (px)", "principal_point_error_px", ".2f", 1),
     ("k1", "k1", ".4f", 1),
     ("k2", "k2", ".4f", 1),

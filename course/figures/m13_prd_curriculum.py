@@ -178,10 +178,11 @@ def error_maps_figure(runs: dict, view: str):
 
 def _camera_cells(camera: dict | None) -> list:
     if not camera:
-        return ["-"] * 5
+        return ["-"] * 6
     return [
         camera["pixel_ray_error_px"],
         100 * camera["focal_error_x"],
+        100 * camera["focal_error_y"],
         camera["principal_point_error_px"],
         camera["k1"],
         camera["rotation_deg_median"],
@@ -204,7 +205,7 @@ def ablation_table(runs: dict) -> Table:
     first = next(iter(runs.values()))
     return Table(
         ["run", "train PSNR (dB)", "train SSIM", "test PSNR (dB)", "test SSIM", "PRD (px)",
-         "pixel rays (px)", "focal (%)", "principal point (px)", "k1", "rotation (deg)",
+         "pixel rays (px)", "fx (%)", "fy (%)", "principal point (px)", "k1", "rotation (deg)",
          "steps"],
         rows,
         f"The ablation of this report: {first.key['max_minutes']:g} minutes a run, "

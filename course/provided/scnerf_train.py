@@ -685,7 +685,8 @@ def run(args) -> int:
         c = metrics["camera"]
         line += (
             f"; pixel rays {c['pixel_ray_error_px']:.2f} px, focal "
-            f"{100 * c['focal_error_x']:+.2f}%, principal point "
+            f"{100 * c['focal_error_x']:+.2f}% (x) {100 * c['focal_error_y']:+.2f}% (y), "
+            "principal point "
             f"{c['principal_point_error_px']:.2f} px, rotations {c['rotation_deg_median']:.2f} deg"
         )
     print(line)
