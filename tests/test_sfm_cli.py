@@ -733,7 +733,9 @@ def test_ctrl_c_during_the_commit_waits_for_it(tmp_path, capsys, solutions, monk
     def replace_then_ctrl_c(source, target):
         calls.append(target)
         if len(calls) == 1:
-            os.kill(os.getpid(), signal.SIGINT)  # arrives during the commit
+            # To this thread, handled before raise_signal returns: during the commit. (A
+            # process-wide os.kill may land on another thread and arrive after it.)
+            signal.raise_signal(signal.SIGINT)
         replace(source, target)
 
     monkeypatch.setattr(os, "replace", replace_then_ctrl_c)

@@ -302,7 +302,7 @@ class _HeldSigint:
         if callable(self.previous):
             self.previous(signal.SIGINT, None)
         elif self.previous == signal.SIG_DFL:
-            os.kill(os.getpid(), signal.SIGINT)
+            signal.raise_signal(signal.SIGINT)
 
 
 def _commit(stage: Path, out: Path, keep: set) -> None:
