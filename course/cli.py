@@ -162,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
         "thresholds and matching (defaults: see course/provided/sfm_command.py)"
     )
     tuning.add_argument("--ransac-threshold", type=positive, default=None, metavar="PX",
-                        help="RANSAC's Sampson threshold for F (default: 3 times the "
+                        help="RANSAC's Sampson threshold for F (default: 1.96 times the "
                              "matches' noise, measured on the data)")  # fmt: skip
     tuning.add_argument("--reprojection-threshold", type=positive, default=None, metavar="PX",
                         help="PnP's threshold and the largest reprojection error kept "

@@ -16,10 +16,12 @@ threshold turns out tight for the noise it measured (less than ``4 sigma``), the
 repeated at ``6 sigma``.
 
 :func:`thresholds` turns it into the pipeline's thresholds: RANSAC's Sampson threshold
-``3 sigma`` (99.7% of the true matches) and the reprojection thresholds of PnP and of the
-filters ``4 sigma`` (the length of a 2D Gaussian error of std ``sigma`` passes it with
-probability 0.03%), with ``sigma`` at least ``MIN_SIGMA_PX`` so that noise-free data still
-gets thresholds above rounding.
+``1.96 sigma``, the 95% quantile of a true match's distance (the squared distance is
+``sigma^2`` times a chi-square with one degree of freedom, whose 95% point is 3.84:
+Hartley and Zisserman, *Multiple View Geometry*, Table 4.2, for F), and the reprojection
+thresholds of PnP and of the filters ``4 sigma`` (the length of a 2D Gaussian error of std
+``sigma`` passes it with probability 0.03%), with ``sigma`` at least ``MIN_SIGMA_PX`` so
+that noise-free data still gets thresholds above rounding.
 """
 
 from __future__ import annotations
@@ -30,7 +32,12 @@ from .features import fundamental_usac
 
 __all__ = ["MIN_SIGMA_PX", "RANSAC_SIGMAS", "REPROJECTION_SIGMAS", "match_noise", "thresholds"]
 
-RANSAC_SIGMAS = 3.0
+# 3 sigma (99.7%) was measured against it on the Motorcycle pair, six seeds each: rotation
+# 0.022 against 0.005-0.006 degrees and median depth error 0.25% against 0.19%; the extra
+# matches that 3 sigma admits fit the refined pair as well (a reprojection filter at 2 sigma
+# removes none of them) but pull its poorly determined yaw. On the building's files (0.5 px
+# Gaussian noise) both give 0.007-0.008 degrees for three of four seeds (bench_sfm.py).
+RANSAC_SIGMAS = 1.96
 REPROJECTION_SIGMAS = 4.0
 MIN_SIGMA_PX = 0.1  # matches' coordinates are written with 4 decimals; SIFT is not better
 FIRST_THRESHOLD_PX = 4.0  # the first fit's, as COLMAP's two-view geometry

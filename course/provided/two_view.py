@@ -34,12 +34,15 @@ any of them). Thresholds: a line's inliers are within the F threshold ``t`` of i
 point's distance from a line carries the noise of one coordinate, as the Sampson
 distance does); the homography's and the rotation's inliers have a transfer error
 ``|H x_i - x_j|`` within ``HOMOGRAPHY_FACTOR * t`` (1.62 t). The factor makes the two
-tests equally tolerant: F's threshold ``t = 3 sigma`` keeps 99.73% of the true matches
-(the Sampson distance is about ``|N(0, sigma)|``), while a transfer error carries the
-noise of both images (a 2D Gaussian of std ``sqrt(2) sigma`` per coordinate, whose length
-passes ``r`` with probability ``1 - exp(-r^2 / (4 sigma^2))``), and passes with the same
-99.73% at ``r = 4.86 sigma``. At ``t`` itself an exact plane would keep only about 89% of
-its matches as homography inliers, close to the 0.8 that decides.
+tests equally tolerant at ``t = 3 sigma`` (the pipeline's default of 3 px for noise up to
+1 px): F's threshold keeps 99.73% of the true matches (the Sampson distance is about
+``|N(0, sigma)|``), while a transfer error carries the noise of both images (a 2D Gaussian
+of std ``sqrt(2) sigma`` per coordinate, whose length passes ``r`` with probability
+``1 - exp(-r^2 / (4 sigma^2))``), and passes with the same 99.73% at ``r = 4.86 sigma``.
+At ``t`` itself an exact plane would keep only about 89% of its matches as homography
+inliers, close to the 0.8 that decides. At the threshold ``course sfm`` measures,
+``t = 1.96 sigma`` (``course.provided.match_noise``), F keeps 95% and the homography 92%,
+so an exact plane still gives a ratio of 0.97.
 
 Everything here is deterministic and draws from no generator of the caller (OpenCV's
 RANSAC seeds itself, the line search uses its own fixed seed), so classifying the pairs
