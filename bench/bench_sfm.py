@@ -41,8 +41,9 @@ the best scale and at the true baseline's.
 
 Targets: RMS within 10% of the noise level (sigma_hat), rotations
 within 0.2 deg and centres within 1% of the scene size, >= 95% of the true points; from
-images, rotations within 0.5 deg; on the real pair a rotation error of at most 0.03 deg
-and a median depth error of at most 0.3%, and both at most pycolmap's.
+images, rotations within 0.5 deg; on the real pair at most COLMAP's: a rotation error of
+0.009 deg (0.01 in ``tests/test_real_pair.py``) and a median depth error of 0.22%, with the
+baseline direction reported beside them.
 """
 
 from __future__ import annotations
