@@ -229,3 +229,24 @@ def test_bad_input_is_one_line(dataset, tmp_path, capsys):
     assert cli.main(["scnerf", "train", "--data", str(dataset), "--out", str(tmp_path / "o"),
                      "--schedule", "0.1,0.2", "--solutions"]) == 2  # fmt: skip
     assert "--schedule" in capsys.readouterr().err
+
+
+def test_lens_from_prd_keeps_the_photometric_loss_off_the_lens(dataset, tmp_path):
+    # With the distance's weight at 0, only the photometric loss could move the camera:
+    # with lens_from_prd it still moves the poses, and no longer the intrinsics or k.
+    given = json.loads((dataset / "transforms_train.json").read_text())
+    for lens_from_prd in (False, True):
+        out = tmp_path / f"lens_from_prd_{lens_from_prd}"
+        _train(dataset, out, iterations=10, stages=("camera", "distortion", "prd"),
+               schedule=(0.0, 0.0, 0.0), prd_weight=0.0, lens_from_prd=lens_from_prd,
+               evaluate=False)  # fmt: skip
+        camera = json.loads((out / "camera.json").read_text())
+        lens_moved = any(
+            camera[key] != pytest.approx(given[key], abs=1e-6) for key in ("fl_x", "cx", "k1")
+        )
+        assert lens_moved != lens_from_prd, camera
+        poses_moved = any(
+            not np.allclose(a["transform_matrix"], b["transform_matrix"], atol=1e-7)
+            for a, b in zip(camera["frames"], given["frames"], strict=False)
+        )
+        assert poses_moved

@@ -134,6 +134,12 @@ class SCTrainOptions:
     # focal +1.4%, principal point 1.3 px at 0.05; 0.28 px, +0.9%, 0.9 px at 0.5; 5 as 0.5).
     prd_weight: float = 0.5
     prd_threshold_px: float | None = None  # default: 3% of the image diagonal
+    # Once the distance is on, the intrinsics and the distortion learn from it alone, not
+    # from the photometric loss (off: both, as in the paper). Measured by the diagnosis
+    # of the chain's self-calibration: the photometric loss of a NeRF still blurry after
+    # 3 minutes drove fy 2.2% off on building_nerf, where the distance alone keeps it
+    # within 0.3% and brings it back from 2% off.
+    lens_from_prd: bool = False
     grid_size: int = 10
     matching: dict = field(default_factory=dict)  # correspondence options
     overrides: dict = field(default_factory=dict)  # NeRF preset fields to change
@@ -491,16 +497,26 @@ def train(options: SCTrainOptions) -> dict:
             final = out_rays.get("fine") or out_rays["coarse"]
             mse_final = torch.mean((final["rgb"] - target) ** 2)
             loss = loss_rgb + (mse_final if out_rays.get("fine") is not None else 0.0)
-            prd_used = 0
+            prd_used, prd_term = 0, None
             if "prd" in groups and len(matches):
                 prd_loss, prd_used = _prd_loss(prd_module, camera, matches, threshold, generator)
                 if prd_used:
-                    loss = loss + options.prd_weight * prd_loss
-            if not bool(torch.isfinite(loss)):
+                    prd_term = options.prd_weight * prd_loss
+            total = loss if prd_term is None else loss + prd_term
+            if not bool(torch.isfinite(total)):
                 raise TrainingError(f"training diverged at step {step}: the loss is not finite")
             optimizer.zero_grad(set_to_none=True)
             cam_optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            if prd_term is not None and options.lens_from_prd:
+                # The photometric loss trains the poses and offsets; the lens learns from
+                # the correspondences alone.
+                loss.backward()
+                for group in ("intrinsics", "distortion"):
+                    for p in camera.parameter_groups()[group]:
+                        p.grad = None
+                prd_term.backward()
+            else:
+                total.backward()
             optimizer.step()
             if len(groups) > 1:
                 cam_optimizer.step()
