@@ -243,8 +243,9 @@ def print_real_pair(rows: dict) -> None:
           "baseline's)")  # fmt: skip
     if "rotation_deg" in ours:
         targets = [
-            ("rotation within 0.03 deg", ours["rotation_deg"] <= 0.03),
-            ("median depth error within 0.3%", ours["depth_error_median"] <= 0.003),
+            # COLMAP's numbers on this pair: 0.009 deg (0.01 here, as in the test), 0.22%.
+            ("rotation within 0.01 deg", ours["rotation_deg"] <= 0.01),
+            ("median depth error within 0.22%", ours["depth_error_median"] <= 0.0022),
         ]
         colmap = rows.get("pycolmap", {})
         if "rotation_deg" in colmap:
