@@ -135,10 +135,11 @@ class SCTrainOptions:
     prd_weight: float = 0.5
     prd_threshold_px: float | None = None  # default: 3% of the image diagonal
     # Once the distance is on, the intrinsics and the distortion learn from it alone, not
-    # from the photometric loss (off: both, as in the paper). Measured by the diagnosis
-    # of the chain's self-calibration: the photometric loss of a NeRF still blurry after
-    # 3 minutes drove fy 2.2% off on building_nerf, where the distance alone keeps it
-    # within 0.3% and brings it back from 2% off.
+    # from the photometric loss (off: both, as in the paper). The photometric loss of a
+    # NeRF still blurry drove fy 2.2% off on building_nerf in 3 minutes, where the
+    # distance alone keeps it within 0.3%. On, at the same budgets: the chain's rays 0.85
+    # against 1.17 px, the unseen 96 x 72 lens fx +1.02% against +1.30%, scnerf_forward's
+    # focal +4.9% against +6.9% but 21.66 against 22.23 dB held out; hence off for now.
     lens_from_prd: bool = False
     grid_size: int = 10
     matching: dict = field(default_factory=dict)  # correspondence options
