@@ -36,8 +36,8 @@ __all__ = ["MIN_SIGMA_PX", "RANSAC_SIGMAS", "REPROJECTION_SIGMAS", "match_noise"
 # 0.022 against 0.005-0.006 degrees and median depth error 0.25% against 0.19%; the extra
 # matches that 3 sigma admits fit the refined pair as well (a reprojection filter at 2 sigma
 # removes none of them) but pull its poorly determined yaw. On the building's files (0.5 px
-# Gaussian noise, `course sfm --seed 0..3`) both give 0.007-0.008 degrees of largest
-# rotation error for seeds 1 to 3; at seed 0, 3 sigma gives 0.008 and 1.96 sigma 0.038.
+# Gaussian noise, `course sfm --seed 0..3`), the largest rotation error is 0.0077, 0.0116,
+# 0.0072, 0.0074 degrees at 3 sigma and 0.0379, 0.0072, 0.0080, 0.0077 at 1.96 sigma.
 RANSAC_SIGMAS = 1.96
 REPROJECTION_SIGMAS = 4.0
 MIN_SIGMA_PX = 0.1  # matches' coordinates are written with 4 decimals; SIFT is not better
