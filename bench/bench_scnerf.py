@@ -31,8 +31,9 @@ other, so rows compare at equal cost. Tables (Markdown) are printed and saved to
 4. **self**: the forward-facing scene from the paper's self-calibration start
    (``--init self``) beside the COLMAP-like start.
 5. **chain**: photos to SfM to NeRF on ``building_nerf``: ``course sfm --from-images``,
-   then the camera frozen at SfM's against self-calibrated, with the camera's errors
-   against the truth at each step.
+   then the camera frozen at SfM's against self-calibrated (``--fix-aspect-ratio``: the
+   SfM camera's K is the dataset's calibration, and cameras at one height barely fix fy
+   alone), with the camera's errors against the truth at each step.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ UNSEEN = [
 ]  # fmt: skip
 
 
-def _run(data: str, out: str, minutes: float, stages, init: str, seed: int) -> dict:
+def _run(data: str, out: str, minutes: float, stages, init: str, seed: int, extra: dict) -> dict:
     from course import impl
 
     impl.use_solutions()
@@ -78,17 +79,18 @@ def _run(data: str, out: str, minutes: float, stages, init: str, seed: int) -> d
 
     options = SCTrainOptions(
         data=Path(data), out=Path(out), stages=tuple(stages), init=init,
-        max_minutes=minutes, seed=seed, progress=False,
+        max_minutes=minutes, seed=seed, progress=False, **extra,
     )  # fmt: skip
     return train(options)
 
 
 def run_isolated(data, out, minutes, stages=("camera", "distortion", "prd"), init="given",
-                 seed=0) -> dict:  # fmt: skip
-    """One training in a fresh process (no state, caches or threads carried over)."""
+                 seed=0, **extra) -> dict:  # fmt: skip
+    """One training in a fresh process (no state, caches or threads carried over);
+    ``extra`` are more ``SCTrainOptions`` fields."""
     started = time.perf_counter()
     with multiprocessing.get_context("spawn").Pool(1) as pool:
-        metrics = pool.apply(_run, (str(data), str(out), minutes, stages, init, seed))
+        metrics = pool.apply(_run, (str(data), str(out), minutes, stages, init, seed, extra))
     metrics["wall_s"] = time.perf_counter() - started
     metrics["load_average"] = os.getloadavg()  # 1, 5 and 15 minutes, at the row's end
     return metrics
@@ -269,7 +271,7 @@ def render(results: dict) -> str:
     if "chain" in results:
         part = results["chain"]
         heading = (f"## Photos to SfM to NeRF: building_nerf (SfM {part['sfm_s']:.0f} s, then "
-                   f"{part['minutes']:g} minutes a row)\n")  # fmt: skip
+                   f"{part['minutes']:g} minutes a row, --fix-aspect-ratio)\n")  # fmt: skip
         if part.get("sfm_exit", 0) != 0:
             text = f"course sfm failed (exit {part['sfm_exit']})"
         else:
@@ -394,7 +396,8 @@ def main(argv=None) -> int:
                 for name, stages in (ABLATION[0], ABLATION[-1]):
                     print(f"chain: {name} ...", flush=True)
                     m = run_isolated(sfm_out, scratch / f"chain{len(part['rows'])}",
-                                     args.minutes, stages, seed=args.seed)  # fmt: skip
+                                     args.minutes, stages, seed=args.seed,
+                                     fix_aspect_ratio=True)  # fmt: skip
                     if not part["rows"]:
                         part["start_camera"] = dict(m["curve"][0]) if m.get("curve") else {}
                     part["rows"][name] = _without_curves(m)

@@ -240,6 +240,13 @@ def _scnerf_commands(commands) -> None:
         "(default 0.1,0.15,0.2)",
     )
     train.add_argument(
+        "--fix-aspect-ratio",
+        action="store_true",
+        help="keep fy / fx at the start's value (for a start whose pixel aspect is known, "
+        "such as a calibrated K or an SfM result: cameras at one height barely constrain "
+        "fy on their own); default: fx and fy learned apart, as in the paper",
+    )
+    train.add_argument(
         "--preset", choices=("tiny", "cpu", "paper"), default="cpu", help="the NeRF preset"
     )
     train.add_argument(

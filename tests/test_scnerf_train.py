@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from course import cli
 from course.provided import correspondences as matching
+from course.provided import scnerf_train
 from course.provided.alignment import Similarity
 from course.provided.blender import load_blender
 from course.provided.calibration import (
@@ -250,3 +251,39 @@ def test_lens_from_prd_keeps_the_photometric_loss_off_the_lens(dataset, tmp_path
             for a, b in zip(camera["frames"], given["frames"], strict=False)
         )
         assert poses_moved
+
+
+def test_fix_aspect_ratio_holds_fy_over_fx(dataset, tmp_path):
+    # Free, fx and fy take steps of their own; held, fy / fx stays the start's while the
+    # focal length still moves.
+    given = json.loads((dataset / "transforms_train.json").read_text())
+    start_ratio = given["fl_y"] / given["fl_x"]
+    for fix in (False, True):
+        out = tmp_path / f"fix_{fix}"
+        metrics = _train(dataset, out, iterations=10, stages=("camera", "distortion", "prd"),
+                         schedule=(0.0, 0.0, 0.0), fix_aspect_ratio=fix,
+                         evaluate=False)  # fmt: skip
+        assert metrics["fix_aspect_ratio"] is fix
+        camera = json.loads((out / "camera.json").read_text())
+        assert camera["fl_x"] != pytest.approx(given["fl_x"], abs=1e-3)
+        ratio = camera["fl_y"] / camera["fl_x"]
+        if fix:
+            assert ratio == pytest.approx(start_ratio, rel=1e-6)
+        else:
+            assert ratio != pytest.approx(start_ratio, rel=1e-6)
+
+
+def test_cli_passes_fix_aspect_ratio(monkeypatch, tmp_path):
+    seen = {}
+
+    def fake_train(options):
+        seen["options"] = options
+        return {"iterations": 0, "seconds": 0.0}
+
+    monkeypatch.setattr(scnerf_train, "train", fake_train)
+    data = tmp_path / "data"
+    data.mkdir()
+    for flag, expected in (([], False), (["--fix-aspect-ratio"], True)):
+        argv = ["scnerf", "train", "--data", str(data), "--out", str(tmp_path / "o"), *flag]
+        assert cli.main([*argv, "--solutions"]) == 0
+        assert seen["options"].fix_aspect_ratio is expected

@@ -141,6 +141,14 @@ class SCTrainOptions:
     # against 1.17 px, the unseen 96 x 72 lens fx +1.02% against +1.30%, scnerf_forward's
     # focal +4.9% against +6.9% but 21.66 against 22.23 dB held out; hence off for now.
     lens_from_prd: bool = False
+    # fy / fx held at the start's value (``--fix-aspect-ratio``): both focal lengths take
+    # their mean relative change after every camera step, as OpenCV's
+    # CALIB_FIX_ASPECT_RATIO. For a start whose aspect ratio is known (a calibrated K, a
+    # COLMAP camera): cameras at one height, looking level, barely fix fy, as a vertical
+    # stretch of the scene about their plane looks like a change of fy (the chain's
+    # building_nerf: fy -2.2% free, fx = fy -0.3% held, in 3 minutes). Off by default, as
+    # in the paper, which learns fx and fy apart.
+    fix_aspect_ratio: bool = False
     grid_size: int = 10
     matching: dict = field(default_factory=dict)  # correspondence options
     overrides: dict = field(default_factory=dict)  # NeRF preset fields to change
@@ -206,6 +214,15 @@ def camera_optimizer(camera, focal: float, scene_scale: float) -> torch.optim.Ad
             for name, params, lr in settings
         ]
     )
+
+
+@torch.no_grad()
+def _tie_focal_lengths(camera) -> None:
+    """Keep fy / fx at its initial value: both focal lengths get their mean relative change."""
+    residual = camera.intrinsics_residual
+    f0 = torch.stack([camera.K0[0, 0], camera.K0[1, 1]])
+    relative = (residual[:2] / f0).mean()
+    residual[:2] = relative * f0
 
 
 def _set_trainable(camera, active: frozenset) -> None:
@@ -521,6 +538,8 @@ def train(options: SCTrainOptions) -> dict:
             optimizer.step()
             if len(groups) > 1:
                 cam_optimizer.step()
+                if options.fix_aspect_ratio:
+                    _tie_focal_lengths(camera)
             if "prd" in groups and len(matches):
                 # The distance is cheap next to a NeRF step: the camera takes a few more
                 # steps on it alone (a bundle adjustment running beside the NeRF).
@@ -530,6 +549,8 @@ def train(options: SCTrainOptions) -> dict:
                         cam_optimizer.zero_grad(set_to_none=True)
                         (options.prd_weight * prd_loss).backward()
                         cam_optimizer.step()
+                        if options.fix_aspect_ratio:
+                            _tie_focal_lengths(camera)
             step += 1
             if grid is not None and step % 16 == 0:
                 grid.use_density = progress() >= preset.grid_warmup
@@ -562,6 +583,7 @@ def train(options: SCTrainOptions) -> dict:
         "init": options.init,
         "stages": list(options.stages),
         "schedule": list(options.schedule),
+        "fix_aspect_ratio": options.fix_aspect_ratio,
         "curriculum": curriculum.starts,
         "implementation": impl.implementation(),
         "data": str(options.data),
@@ -688,6 +710,7 @@ def run(args) -> int:
         data=Path(args.data), out=Path(args.out), init=args.init, stages=stages,
         schedule=schedule, preset=args.preset, max_minutes=args.max_minutes,
         iterations=args.iterations, resume=args.resume, seed=args.seed,
+        fix_aspect_ratio=args.fix_aspect_ratio,
     )  # fmt: skip
     try:
         metrics = train(options)
