@@ -23,7 +23,9 @@ plus the projected ray distance on correspondences and the curriculum (module 13
    pull). Two Adam optimisers: the networks' (the NeRF preset's schedule) and the
    camera's, one parameter group per camera group with its own learning rate
    (``CAMERA_LR``, decayed tenfold over the run). Groups the curriculum has not started
-   have ``requires_grad`` off, so they neither move nor cost a gradient.
+   have ``requires_grad`` off, so they neither move nor cost a gradient. With
+   ``--fix-aspect-ratio`` both focal lengths then take their mean relative change, so
+   ``fy / fx`` keeps the start's value.
 4. **The curriculum** counts progress in thousandths of the budget (of the steps, or of
    the time with ``--max-minutes``): ``Curriculum({"nerf": 0, "camera": 1000 * s[0],
    ...})`` with the fractions ``schedule`` (default 0.1, 0.15, 0.2) for the stages
