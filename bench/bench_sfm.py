@@ -34,7 +34,8 @@ Columns:
 
 Then the **real pair**: the Middlebury Motorcycle pair inside scikit-image
 (``data_real.motorcycle``), ``course sfm --from-images`` (the command itself) beside
-pycolmap's mapping of the same two images with the calibration's PINHOLE camera held:
+pycolmap on the same two images with the calibration's PINHOLE camera held (COLMAP's
+steps taken one by one, as its incremental mapper discards a pair alone: ``colmap_pair``):
 registered images, points, the rotation error (the truth is the identity), the angle of
 the baseline from +x, and the median relative depth error against the disparity map, at
 the best scale and at the true baseline's.
@@ -93,13 +94,10 @@ def ours(dataset, truth, seed, with_points: bool) -> dict:
     }
 
 
-def colmap_mapping(image_files, K, seed, work: Path, pair: bool = False):
-    """pycolmap's SIFT, exhaustive matching and incremental mapping of ``image_files``
-    with the PINHOLE camera ``K`` (course pixels) held; returns its largest model.
-
-    ``pair``: a model of two images is kept (COLMAP's ``min_model_size`` is 10) and the
-    initial pair may have a triangulation angle down to 2 degrees (its default, 16, is
-    more than a stereo rig's baseline gives: about 4 degrees on the Motorcycle pair)."""
+def colmap_database(image_files, K, work: Path):
+    """pycolmap's SIFT and exhaustive matching (with its geometric verification) of
+    ``image_files`` with the PINHOLE camera ``K`` (course pixels); returns ``(database,
+    images)``, the database file and the folder of the images."""
     import pycolmap
 
     pycolmap.logging.minloglevel = 2  # warnings and errors only: no per-step log
@@ -127,19 +125,80 @@ def colmap_mapping(image_files, K, seed, work: Path, pair: bool = False):
     matching = pycolmap.FeatureMatchingOptions()
     matching.use_gpu = False
     pycolmap.match_exhaustive(database, matching_options=matching, device=pycolmap.Device.cpu)
+    return database, images
+
+
+def colmap_mapping(image_files, K, seed, work: Path):
+    """pycolmap's SIFT, exhaustive matching and incremental mapping of ``image_files``
+    with the PINHOLE camera ``K`` (course pixels) held; returns its largest model."""
+    import pycolmap
+
+    database, images = colmap_database(image_files, K, work)
     options = pycolmap.IncrementalPipelineOptions()
     options.ba_refine_focal_length = False
     options.ba_refine_principal_point = False
     options.ba_refine_extra_params = False
     options.random_seed = seed
     options.num_threads = 2
-    if pair:
-        options.min_model_size = 2
-        options.mapper.init_min_tri_angle = 2.0
     models = pycolmap.incremental_mapping(database, images, work / "sparse", options)
     if not models:
         raise RuntimeError("pycolmap's incremental mapper reconstructed nothing")
     return max(models.values(), key=lambda m: m.num_reg_images())
+
+
+def colmap_pair(image_files, K, work: Path):
+    """COLMAP's reconstruction of two images, from its own steps; returns the model.
+
+    Its incremental mapper cannot start from a pair alone: the triangulation of its
+    initial pair skips two-view tracks (``IncrementalTriangulator``'s
+    ``ignore_two_view_tracks``, on, and not an option there), and with two images every
+    track is one, so the pair is discarded as a "bad initial pair". The same steps are
+    taken here from COLMAP's pieces: its matches and two-view geometry
+    (``colmap_database``), the relative pose from that geometry
+    (``estimate_two_view_geometry_pose``), ``triangulate_points`` with two-view tracks
+    kept, and a global bundle adjustment with the first camera held (intrinsics fixed)."""
+    import pycolmap
+
+    database, images = colmap_database(image_files, K, work)
+    db = pycolmap.Database.open(str(database))
+    try:
+        first, second = sorted(db.read_all_images(), key=lambda image: image.name)
+        geometry = db.read_two_view_geometry(first.image_id, second.image_id)
+        camera = db.read_camera(first.camera_id)
+        keypoints = [db.read_keypoints(i.image_id)[:, :2] for i in (first, second)]
+    finally:
+        db.close()
+    if not len(geometry.inlier_matches) or not pycolmap.estimate_two_view_geometry_pose(
+        camera, keypoints[0], camera, keypoints[1], geometry
+    ):
+        raise RuntimeError("COLMAP's two-view geometry found no relative pose")
+    model = pycolmap.Reconstruction()
+    model.add_camera_with_trivial_rig(camera)
+    for image, pose in ((first, pycolmap.Rigid3d()), (second, geometry.cam2_from_cam1)):
+        model.add_image_with_trivial_frame(
+            pycolmap.Image(name=image.name, camera_id=camera.camera_id, image_id=image.image_id)
+        )
+        frame = model.frame(model.image(image.image_id).frame_id)
+        frame.rig_from_world = pose
+        model.register_frame(frame.frame_id)
+    options = pycolmap.IncrementalPipelineOptions()
+    options.triangulation.ignore_two_view_tracks = False
+    (work / "sparse").mkdir()
+    model = pycolmap.triangulate_points(
+        model, database, images, work / "sparse", options=options, refine_intrinsics=False
+    )
+    ba = pycolmap.BundleAdjustmentOptions()
+    ba.refine_focal_length = False
+    ba.refine_principal_point = False
+    ba.refine_extra_params = False
+    ba.print_summary = False
+    config = pycolmap.BundleAdjustmentConfig()
+    for image_id in model.images:
+        config.add_image(image_id)
+    config.set_constant_rig_from_world_pose(model.image(first.image_id).frame_id)
+    config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    pycolmap.create_default_bundle_adjuster(ba, config, model).solve()
+    return model
 
 
 def colmap(truth, seed) -> dict:
@@ -210,8 +269,8 @@ def real_pair(seed, with_colmap: bool) -> dict:
             start = time.perf_counter()
             (work / "colmap").mkdir()
             try:
-                model = colmap_mapping([data / "1.png", data / "2.png"], MOTORCYCLE_K, seed,
-                                       work / "colmap", pair=True)  # fmt: skip
+                model = colmap_pair([data / "1.png", data / "2.png"], MOTORCYCLE_K,
+                                    work / "colmap")  # fmt: skip
             except RuntimeError as error:
                 rows["pycolmap"] = {"registered": [], "points": 0, "failed": str(error)}
             else:
