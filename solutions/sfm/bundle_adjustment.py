@@ -102,6 +102,54 @@ def _check_indices(values, name: str, n: int) -> np.ndarray:
     return array.astype(np.int64)
 
 
+# The solver keeps the per-observation blocks "entry-major": an (O, m, n) stack of blocks
+# as an (m, n, O) array, so that each entry is one contiguous array over the observations.
+# NumPy's ``@`` on a stack of tiny matrices loops over them one at a time; a product of
+# entry-major blocks is a few multiply-adds of whole arrays (about 5 times faster here).
+
+
+def _entry_major(blocks: np.ndarray) -> np.ndarray:
+    """(O, m, n) blocks as an (m, n, O) array (a copy)."""
+    return np.ascontiguousarray(np.moveaxis(blocks, 0, -1))
+
+
+def _block_product(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """The blockwise ``A @ B`` of entry-major blocks (m, k, O) and (k, n, O): (m, n, O)."""
+    m, k, n = A.shape[0], A.shape[1], B.shape[1]
+    out = np.empty((m, n, A.shape[-1]))
+    for a in range(m):
+        for c in range(n):
+            out[a, c] = A[a, 0] * B[0, c]
+            for j in range(1, k):
+                out[a, c] += A[a, j] * B[j, c]
+    return out
+
+
+def _symmetric_product(Z: np.ndarray, camera_idx, point_idx, n_cameras: int) -> np.ndarray:
+    """``reduced_camera_matrix`` of entry-major blocks Z (6, 3, O), sorted by point.
+
+    Each chunk of points is laid out as D (3, 6, n_c, m): D[j, a, camera, point] is entry
+    (a, j) of that observation's block, so row (a, camera), column (j, point) of the dense
+    matrix; the rows come out ordered (a, camera), and are put back as (camera, a).
+    """
+    n_points = int(point_idx[-1]) + 1
+    chunk = max(1, CHUNK_NUMBERS // (18 * n_cameras))
+    S = np.zeros((6 * n_cameras, 6 * n_cameras), order="F")
+    for first in range(0, n_points, chunk):
+        start, stop = np.searchsorted(point_idx, [first, first + chunk])
+        m = min(chunk, n_points - first)
+        dense = np.zeros((3, 6, n_cameras * m))
+        dense[:, :, camera_idx[start:stop] * m + point_idx[start:stop] - first] = Z[
+            :, :, start:stop
+        ].transpose(1, 0, 2)
+        for j in range(3):  # S += D_j D_j^T, the upper triangle only (BLAS syrk)
+            rows = dense[j].reshape(6 * n_cameras, m)
+            S = scipy.linalg.blas.dsyrk(1.0, rows.T, beta=1.0, c=S, trans=1, overwrite_c=True)
+    S = np.triu(S) + np.triu(S, 1).T
+    order = (np.arange(6)[None, :] * n_cameras + np.arange(n_cameras)[:, None]).ravel()
+    return S[np.ix_(order, order)]
+
+
 # END SOLUTION
 
 
@@ -184,23 +232,33 @@ def reprojection_jacobians(
         C)`` (O, 2, 6), ``d uv_hat / d X`` (O, 2, 3) and the depths ``Y3`` (O,).
     """
     # BEGIN SOLUTION
-    R = Rs[camera_idx]
-    Y = np.einsum("oij,oj->oi", R, X[point_idx] - Cs[camera_idx])
-    z = Y[:, 2]
-    uv_hat = (Y[:, :2] / z[:, None]) @ K[:2, :2].T + K[:2, 2]
-
+    # Entry-major (see _entry_major): R[i, j] and Y[i] are arrays over the observations.
+    R = np.moveaxis(Rs, 0, -1)[:, :, camera_idx]  # (3, 3, O)
+    D = (X[point_idx] - Cs[camera_idx]).T  # X - C, (3, O)
+    Y = R[:, 0] * D[0] + R[:, 1] * D[1] + R[:, 2] * D[2]  # R (X - C), (3, O)
+    z = Y[2]
     fx, s, fy = K[0, 0], K[0, 1], K[1, 1]
-    J_Y = np.zeros((len(Y), 2, 3))
-    J_Y[:, 0, 0] = fx / z
-    J_Y[:, 0, 1] = s / z
-    J_Y[:, 0, 2] = -(fx * Y[:, 0] + s * Y[:, 1]) / z**2
-    J_Y[:, 1, 1] = fy / z
-    J_Y[:, 1, 2] = -fy * Y[:, 1] / z**2
+    uv_hat = np.stack([(fx * Y[0] + s * Y[1]) / z + K[0, 2], fy * Y[1] / z + K[1, 2]])
 
-    J_point = J_Y @ R
-    J_rotation = np.cross(Y[:, None, :], J_Y)
-    J_cam = np.concatenate([J_rotation, -J_point], axis=2)
-    return uv_hat, J_cam, J_point, z
+    J_Y = np.zeros((2, 3, len(z)))
+    J_Y[0, 0] = fx / z
+    J_Y[0, 1] = s / z
+    J_Y[0, 2] = -(fx * Y[0] + s * Y[1]) / z**2
+    J_Y[1, 1] = fy / z
+    J_Y[1, 2] = -fy * Y[1] / z**2
+
+    J_point = _block_product(J_Y, R)  # d uv / d Y @ R, (2, 3, O)
+    J_rotation = np.empty_like(J_Y)  # Y x a for each row a of d uv / d Y
+    for r in range(2):
+        a = J_Y[r]
+        J_rotation[r] = [
+            Y[1] * a[2] - Y[2] * a[1],
+            Y[2] * a[0] - Y[0] * a[2],
+            Y[0] * a[1] - Y[1] * a[0],
+        ]
+    J_cam = np.concatenate([J_rotation, -J_point], axis=1)  # (2, 6, O)
+    # Back to one block per observation (views: the solver takes them entry-major again).
+    return uv_hat.T, np.moveaxis(J_cam, -1, 0), np.moveaxis(J_point, -1, 0), z
     # END SOLUTION
 
 
@@ -223,19 +281,7 @@ def reduced_camera_matrix(
     e.g. with ``scipy.sparse.bsr_matrix``, does only the work needed).
     """
     # BEGIN SOLUTION
-    n_points = int(point_idx[-1]) + 1
-    chunk = max(1, CHUNK_NUMBERS // (18 * n_cameras))
-    S = np.zeros((6 * n_cameras, 6 * n_cameras))
-    for first in range(0, n_points, chunk):
-        start, stop = np.searchsorted(point_idx, [first, first + chunk])
-        m = min(chunk, n_points - first)
-        dense = np.zeros((n_cameras, 6, m, 3))
-        where = camera_idx[start:stop], point_idx[start:stop] - first
-        # Observation k's block goes to dense[camera, :, point, :].
-        dense.transpose(0, 2, 1, 3)[where] = Z[start:stop]
-        dense = dense.reshape(6 * n_cameras, 3 * m)
-        S += dense @ dense.T
-    return S
+    return _symmetric_product(_entry_major(Z), camera_idx, point_idx, n_cameras)
     # END SOLUTION
 
 
@@ -350,7 +396,9 @@ def bundle_adjustment(
     order = np.lexsort((camera_idx, point_idx))
     camera_idx, point_idx, uv = camera_idx[order], point_idx[order], uv[order]
     first_of_point = np.searchsorted(point_idx, np.arange(n_points))
-    obs_of_camera = [np.flatnonzero(camera_idx == i) for i in range(n_cameras)]
+    # Each camera's observations as one contiguous run, for the camera blocks.
+    by_camera = np.argsort(camera_idx, kind="stable")
+    first_of_camera = np.searchsorted(camera_idx[by_camera], np.arange(n_cameras + 1))
 
     # The gauge: which camera parameters (omega, C) may change.
     free = np.ones((n_cameras, 6), dtype=bool)
@@ -372,8 +420,9 @@ def bundle_adjustment(
     free = free.ravel()
 
     def linearise(Cs, Rs, X):
+        """Residuals (2, O), J_cam (2, 6, O), J_point (2, 3, O) entry-major, depths (O,)."""
         uv_hat, J_cam, J_point, depth = reprojection_jacobians(K, Cs, Rs, X, camera_idx, point_idx)
-        return uv_hat - uv, J_cam, J_point, depth
+        return _entry_major(uv_hat - uv), _entry_major(J_cam), _entry_major(J_point), depth
 
     residuals, J_cam, J_point, depth = linearise(Cs, Rs, X)
     if depth.min() <= 0:
@@ -383,7 +432,7 @@ def bundle_adjustment(
             "remove such observations first"
         )
     cost = 0.5 * float(np.sum(residuals**2))
-    initial_error = float(np.mean(np.linalg.norm(residuals, axis=1)))
+    initial_error = float(np.mean(np.linalg.norm(residuals, axis=0)))
     history = [cost]
     damping, nu = INITIAL_DAMPING, 2.0
     termination = f"reached max_iterations={max_iterations}"
@@ -393,17 +442,26 @@ def bundle_adjustment(
     while iteration < max_iterations:
         iteration += 1
         if new_jacobian:
-            # The blocks of J^T J and of the gradient g = J^T r (see the module docstring).
+            # The blocks of J^T J and of the gradient g = J^T r (see the module docstring),
+            # from the entry-major Jacobians: J_cam[r] is row r (u or v) of every
+            # observation's (2, 6) block, a (6, O) array.
             U = np.zeros((n_cameras, 6, 6))
             g_cam = np.zeros((n_cameras, 6))
-            for i, obs in enumerate(obs_of_camera):
-                J = J_cam[obs].reshape(-1, 6)  # the camera's rows of J
-                U[i] = J.T @ J
-                g_cam[i] = J.T @ residuals[obs].ravel()
-            J_point_T = J_point.transpose(0, 2, 1)
-            V = np.add.reduceat(J_point_T @ J_point, first_of_point)
-            g_point = np.add.reduceat(np.einsum("oij,oj->oi", J_point_T, residuals), first_of_point)
-            W = J_cam.transpose(0, 2, 1) @ J_point
+            J_cam_c, residuals_c = J_cam[:, :, by_camera], residuals[:, by_camera]
+            for i in range(n_cameras):
+                run = slice(first_of_camera[i], first_of_camera[i + 1])
+                for r in range(2):
+                    J = J_cam_c[r, :, run]  # (6, n): the camera's rows of J
+                    U[i] += J @ J.T
+                    g_cam[i] += J @ residuals_c[r, run]
+            J_point_T = J_point.transpose(1, 0, 2)
+            V = np.add.reduceat(_block_product(J_point_T, J_point), first_of_point, axis=-1)
+            V = np.moveaxis(V, -1, 0)  # (n_p, 3, 3)
+            g_point = np.add.reduceat(
+                J_point[0] * residuals[0] + J_point[1] * residuals[1], first_of_point, axis=-1
+            ).T  # (n_p, 3)
+            # W's blocks J_cam^T J_point are never formed: every product with W is taken
+            # through J_cam and J_point, which hold half the numbers (2 x 9 against 6 x 3).
             # Marquardt's damping matrix D = diag(J^T J), clamped as in Ceres.
             D_cam = np.clip(np.diagonal(U, axis1=1, axis2=2), MIN_DIAGONAL, MAX_DIAGONAL)
             D_point = np.clip(np.diagonal(V, axis1=1, axis2=2), MIN_DIAGONAL, MAX_DIAGONAL)
@@ -419,14 +477,19 @@ def bundle_adjustment(
             continue
         L_inv = np.linalg.inv(L)
         L_inv_T = L_inv.transpose(0, 2, 1)
-        Z = W @ L_inv_T[point_idx]  # W L^-T, one 6 x 3 block per observation
-        S = -reduced_camera_matrix(Z, camera_idx, point_idx, n_cameras)
-        # W V^-1 g_point = Z (L^-1 g_point), one 6-vector per observation.
-        W_V_g = np.einsum("oij,oj->oi", Z, np.einsum("pij,pj->pi", L_inv, g_point)[point_idx])
+        # Z = W L^-T = J_cam^T (J_point L^-T), one 6 x 3 block per observation.
+        P = _block_product(J_point, _entry_major(L_inv_T)[:, :, point_idx])  # (2, 3, O)
+        Z = _block_product(J_cam.transpose(1, 0, 2), P)  # (6, 3, O)
+        S = -_symmetric_product(Z, camera_idx, point_idx, n_cameras)
+        # W V^-1 g_point = J_cam^T (P (L^-1 g_point)), one 6-vector per observation.
+        h = np.einsum("pij,pj->ip", L_inv, g_point)[:, point_idx]  # (3, O)
+        q = P[:, 0] * h[0] + P[:, 1] * h[1] + P[:, 2] * h[2]  # (2, O)
+        W_V_g = J_cam[0] * q[0] + J_cam[1] * q[1]  # (6, O)
         b = np.zeros((n_cameras, 6))
-        for i, obs in enumerate(obs_of_camera):
+        for i in range(n_cameras):
+            run = by_camera[first_of_camera[i] : first_of_camera[i + 1]]
             S[6 * i : 6 * i + 6, 6 * i : 6 * i + 6] += U[i] + damping * np.diag(D_cam[i])
-            b[i] = W_V_g[obs].sum(axis=0) - g_cam[i]  # -(g_cam - W V^-1 g_point)
+            b[i] = W_V_g[:, run].sum(axis=1) - g_cam[i]  # -(g_cam - W V^-1 g_point)
         # Solve for the free camera parameters only (the fixed ones do not move), then
         # back-substitute for the points.
         delta_cam = np.zeros(6 * n_cameras)
@@ -439,8 +502,10 @@ def bundle_adjustment(
                 continue
             delta_cam[free] = scipy.linalg.cho_solve(factor, b.ravel()[free])
         delta_cam = delta_cam.reshape(n_cameras, 6)
-        W_T_delta = np.einsum("oji,oj->oi", W, delta_cam[camera_idx])
-        rhs = g_point + np.add.reduceat(W_T_delta, first_of_point)
+        # W^T delta_cam = J_point^T (J_cam delta_cam), one 3-vector per observation.
+        J_cam_delta = np.einsum("rao,ao->ro", J_cam, delta_cam.T[:, camera_idx])  # (2, O)
+        W_T_delta = J_point[0] * J_cam_delta[0] + J_point[1] * J_cam_delta[1]  # (3, O)
+        rhs = g_point + np.add.reduceat(W_T_delta, first_of_point, axis=-1).T
         delta_point = -np.einsum("pij,pj->pi", L_inv_T @ L_inv, rhs)
 
         new_Cs = Cs + delta_cam[:, 3:]
@@ -476,7 +541,7 @@ def bundle_adjustment(
 
     info = {
         "initial_error_px": initial_error,
-        "final_error_px": float(np.mean(np.linalg.norm(residuals, axis=1))),
+        "final_error_px": float(np.mean(np.linalg.norm(residuals, axis=0))),
         "initial_cost": history[0],
         "final_cost": cost,
         "cost_history": history,

@@ -37,8 +37,8 @@ MUTANTS = [
         module=7,
         file=FILE,
         function="reprojection_jacobians",
-        find="    J_cam = np.concatenate([J_rotation, -J_point], axis=2)\n",
-        replace="    J_cam = np.concatenate([J_rotation, J_point], axis=2)\n",
+        find="    J_cam = np.concatenate([J_rotation, -J_point], axis=1)  # (2, 6, O)\n",
+        replace="    J_cam = np.concatenate([J_rotation, J_point], axis=1)  # (2, 6, O)\n",
         phrase="the centre part of J_cam has the wrong sign",
         mistake="d uv / d C = +d uv / d X (the sign of d Y / d C = -R lost)",
     ),
@@ -47,8 +47,16 @@ MUTANTS = [
         module=7,
         file=FILE,
         function="reprojection_jacobians",
-        find="    J_rotation = np.cross(Y[:, None, :], J_Y)\n",
-        replace="    J_rotation = np.cross(J_Y, Y[:, None, :])\n",
+        find=(
+            "            Y[1] * a[2] - Y[2] * a[1],\n"
+            "            Y[2] * a[0] - Y[0] * a[2],\n"
+            "            Y[0] * a[1] - Y[1] * a[0],\n"
+        ),
+        replace=(
+            "            a[1] * Y[2] - a[2] * Y[1],\n"
+            "            a[2] * Y[0] - a[0] * Y[2],\n"
+            "            a[0] * Y[1] - a[1] * Y[0],\n"
+        ),
         phrase="the rotation part of J_cam has the wrong sign",
         mistake="d Y / d omega = +[Y]x instead of -[Y]x",
     ),
@@ -120,8 +128,8 @@ MUTANTS = [
         module=7,
         file=FILE,
         function="bundle_adjustment",
-        find="    initial_error = float(np.mean(np.linalg.norm(residuals, axis=1)))\n",
-        replace="    initial_error = float(np.sqrt(np.mean(np.sum(residuals**2, axis=1))))\n",
+        find="    initial_error = float(np.mean(np.linalg.norm(residuals, axis=0)))\n",
+        replace="    initial_error = float(np.sqrt(np.mean(np.sum(residuals**2, axis=0))))\n",
         phrase="(the RMS?)",
         mistake="info['initial_error_px'] as the RMS error, not the mean Euclidean error",
     ),
@@ -178,6 +186,7 @@ MUTANTS = [
         find=DELTA_POINT,
         replace=(
             DELTA_POINT + "        # The whole damped J^T J, dense, solved at once.\n"
+            '        W = np.einsum("rao,rbo->oab", J_cam, J_point)\n'
             "        n_par = 6 * n_cameras + 3 * n_points\n"
             "        H = np.zeros((n_par, n_par))\n"
             "        cam = 6 * camera_idx[:, None] + np.arange(6)\n"
