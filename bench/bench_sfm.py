@@ -18,6 +18,10 @@ of 0.5 px per coordinate and 10% outlier matches in the matching files. Three ro
 Columns:
 
 - ``images``: registered of 5; ``points``: 3D points; ``track``: mean track length;
+  ``3+``: the same over the points seen by 3 images or more, and ``2-view``: the points
+  seen by 2 only (COLMAP's triangulator skips such tracks, ``ignore_two_view_tracks``, so
+  its mean is over longer tracks; the course keeps them, as they still constrain the
+  poses);
 - ``RMS/coord``: final RMS reprojection error per pixel coordinate (the Euclidean RMS
   per observation divided by sqrt 2), in px;
 - ``sigma_hat``: the noise it implies, corrected for the degrees of freedom of the fit,
@@ -84,6 +88,7 @@ def ours(dataset, truth, seed, with_points: bool) -> dict:
         "images": rec.n_images,
         "points": rec.n_points,
         "track": summary["mean_track_length"],
+        "track_3": _track_3(rec.track_lengths()),
         "rms_coord": summary["rms_per_coordinate_px"],
         "sigma_hat": summary["noise_estimate_px"],
         "rotation": accuracy["rotation_deg"],
@@ -92,6 +97,14 @@ def ours(dataset, truth, seed, with_points: bool) -> dict:
         "seconds": seconds,
         "stages": rec.stages,
     }
+
+
+def _track_3(lengths) -> tuple[float, int]:
+    """The mean track length of the points seen by 3 images or more, and how many points
+    are seen by 2 only (COLMAP's triangulator leaves those out: ``ignore_two_view_tracks``)."""
+    lengths = np.asarray(lengths)
+    long = lengths[lengths >= 3]
+    return (float(long.mean()) if len(long) else float("nan"), int(np.sum(lengths == 2)))
 
 
 def colmap_database(image_files, K, work: Path):
@@ -237,6 +250,7 @@ def colmap(truth, seed) -> dict:
         "images": n_images,
         "points": n_points,
         "track": n_obs / max(n_points, 1),
+        "track_3": _track_3([p.track.length() for p in model.points3D.values()]),
         "rms_coord": float(np.sqrt(np.mean(errors**2) / 2)),
         "sigma_hat": float(np.sqrt(np.sum(errors**2) / dof)),
         "rotation": {"median": float(np.median(e["rotation_deg"])),
@@ -356,7 +370,8 @@ def main() -> None:
     pair_rows = real_pair(args.seed, colmap_available)
 
     header = (
-        f"{'method':<24} {'images':>6} {'points':>6} {'track':>5} {'RMS/coord':>9} "
+        f"{'method':<24} {'images':>6} {'points':>6} {'track':>5} {'3+':>5} {'2-view':>6} "
+        f"{'RMS/coord':>9} "
         f"{'sigma_hat':>9} {'/noise':>6} {'rot med':>8} {'rot max':>8} {'centre med':>10} "
         f"{'centre max':>10} {'points ok':>9} {'time s':>7}"
     )
@@ -368,7 +383,8 @@ def main() -> None:
         points_ok = f"{100 * r['points_ok']:8.2f}%" if r["points_ok"] is not None else f"{'-':>9}"
         print(
             f"{name:<24} {r['images']:>4}/5 {r['points']:>6} {r['track']:>5.2f} "
-            f"{r['rms_coord']:>9.4f} {r['sigma_hat']:>9.4f} {ratio} "
+            f"{r['track_3'][0]:>5.2f} {r['track_3'][1]:>6} {r['rms_coord']:>9.4f} "
+            f"{r['sigma_hat']:>9.4f} {ratio} "
             f"{r['rotation']['median']:>8.4f} {r['rotation']['max']:>8.4f} "
             f"{100 * r['centre']['median']:>9.4f}% {100 * r['centre']['max']:>9.4f}% "
             f"{points_ok} {r['seconds']:>7.2f}"
