@@ -135,20 +135,30 @@ def colmap_prepare(p, matched: bool = False):
         for o in range(starts[j], starts[j + 1]):
             track.add_element(int(s.camera_idx[o]) + 1, int(keypoint[o]))
         point_ids.append(reconstruction.add_point3D(p["X"][j], track))
+    options, config = colmap_bundle_adjustment_setup(reconstruction, fixed_image=1)
+    if matched:
+        options.ceres.solver_options.function_tolerance = 1e-6
+        options.ceres.solver_options.parameter_tolerance = 1e-10
+    return pycolmap, reconstruction, options, config, point_ids, len(p["Cs"])
+
+
+def colmap_bundle_adjustment_setup(reconstruction, fixed_image: int):
+    """COLMAP's default bundle-adjustment options with the intrinsics held, and a config
+    over every image of ``reconstruction`` with ``fixed_image``'s pose constant and
+    ``TWO_CAMS_FROM_WORLD`` as the gauge; returns ``(options, config)``."""
+    import pycolmap
+
     options = pycolmap.BundleAdjustmentOptions()
     options.refine_focal_length = False
     options.refine_principal_point = False
     options.refine_extra_params = False
     options.print_summary = False
-    if matched:
-        options.ceres.solver_options.function_tolerance = 1e-6
-        options.ceres.solver_options.parameter_tolerance = 1e-10
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in reconstruction.images:
         config.add_image(image_id)
-    config.set_constant_rig_from_world_pose(reconstruction.image(1).frame_id)
+    config.set_constant_rig_from_world_pose(reconstruction.image(fixed_image).frame_id)
     config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
-    return pycolmap, reconstruction, options, config, point_ids, len(p["Cs"])
+    return options, config
 
 
 def colmap_solve(state):

@@ -200,16 +200,9 @@ def colmap_pair(image_files, K, work: Path):
     model = pycolmap.triangulate_points(
         model, database, images, work / "sparse", options=options, refine_intrinsics=False
     )
-    ba = pycolmap.BundleAdjustmentOptions()
-    ba.refine_focal_length = False
-    ba.refine_principal_point = False
-    ba.refine_extra_params = False
-    ba.print_summary = False
-    config = pycolmap.BundleAdjustmentConfig()
-    for image_id in model.images:
-        config.add_image(image_id)
-    config.set_constant_rig_from_world_pose(model.image(first.image_id).frame_id)
-    config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    from bench_ba import colmap_bundle_adjustment_setup
+
+    ba, config = colmap_bundle_adjustment_setup(model, fixed_image=first.image_id)
     pycolmap.create_default_bundle_adjuster(ba, config, model).solve()
     return model
 

@@ -109,7 +109,8 @@ def _check_indices(values, name: str, n: int) -> np.ndarray:
 
 
 def _entry_major(blocks: np.ndarray) -> np.ndarray:
-    """(O, m, n) blocks as an (m, n, O) array (a copy)."""
+    """(O, m, n) blocks as a C-contiguous (m, n, O) array: a copy, unless ``blocks`` is
+    itself a view of one (as ``reprojection_jacobians`` returns)."""
     return np.ascontiguousarray(np.moveaxis(blocks, 0, -1))
 
 
