@@ -41,8 +41,10 @@ Then the **real pair**: the Middlebury Motorcycle pair inside scikit-image
 pycolmap on the same two images with the calibration's PINHOLE camera held (COLMAP's
 steps taken one by one, as its incremental mapper discards a pair alone: ``colmap_pair``):
 registered images, points, the rotation error (the truth is the identity), the angle of
-the baseline from +x, and the median relative depth error against the disparity map, at
-the best scale and at the true baseline's.
+the baseline from +x and its signed part along the optical axis, and the median relative
+depth error against the disparity map, at the best scale and at the true baseline's.
+Below them, what each model's points say of the truth's claim: the pitch, roll and forward
+motion that their vertical disparities fit (``vertical_disparity_fit``).
 
 Targets: RMS within 10% of the noise level (sigma_hat), rotations
 within 0.2 deg and centres within 1% of the scene size, >= 95% of the true points; from
@@ -291,7 +293,7 @@ def real_pair(seed, with_colmap: bool) -> dict:
 def print_real_pair(rows: dict) -> None:
     print("\nThe Motorcycle pair (Middlebury 2014 in scikit-image, 710 x 500, rectified):")
     header = (f"{'method':<24} {'images':>6} {'points':>6} {'rot deg':>8} {'baseline deg':>12} "
-              f"{'depth err':>9} {'at true B':>9} {'time s':>7}")  # fmt: skip
+              f"{'forward':>8} {'depth err':>9} {'at true B':>9} {'time s':>7}")  # fmt: skip
     print(header)
     print("-" * len(header))
     for name, r in rows.items():
@@ -301,12 +303,22 @@ def print_real_pair(rows: dict) -> None:
             continue
         depth, at_baseline = r["depth_error_median"], r["depth_error_median_true_baseline"]
         print(f"{name:<24} {len(r['registered']):>4}/2 {r['points']:>6} {r['rotation_deg']:>8.4f} "
-              f"{r['baseline_deg']:>12.4f} {100 * depth:>8.3f}% {100 * at_baseline:>8.3f}% "
-              f"{r['seconds']:>7.2f}")  # fmt: skip
+              f"{r['baseline_deg']:>12.4f} {r['baseline_forward_deg']:>8.4f} {100 * depth:>8.3f}% "
+              f"{100 * at_baseline:>8.3f}% {r['seconds']:>7.2f}")  # fmt: skip
     ours = rows["ours, course sfm"]
     print(f"matches' noise measured by course sfm: {ours['sigma']:.3f} px per coordinate; "
-          "depth err: median relative error at the best scale (at true B: at the true "
-          "baseline's)")  # fmt: skip
+          "forward: the baseline's signed angle along the optical axis (truth 0); depth err: "
+          "median relative error at the best scale (at true B: at the true baseline's)"
+          )  # fmt: skip
+    print("What each model's own points say of the truth's claim (v_right = v_left), fitted to "
+          "their vertical disparities (data_real.motorcycle.vertical_disparity_fit):")  # fmt: skip
+    for name, r in rows.items():
+        fit = r.get("vertical_disparities", {})
+        if "forward_deg" in fit:
+            print(f"  {name:<22} {fit['n']:>5} points: pitch {fit['pitch_px']:+.3f} "
+                  f"+- {fit['pitch_px_se']:.3f} px, roll {fit['roll_deg']:+.4f} +- "
+                  f"{fit['roll_deg_se']:.4f} deg, forward {fit['forward_deg']:+.3f} +- "
+                  f"{fit['forward_deg_se']:.3f} deg")  # fmt: skip
     if "rotation_deg" in ours:
         targets = [
             # COLMAP's numbers on this pair: 0.009 deg (0.01 here, as in the test), 0.22%.

@@ -41,6 +41,7 @@ __all__ = [
     "load_motorcycle",
     "model_accuracy",
     "pair_accuracy",
+    "vertical_disparity_fit",
     "write_motorcycle",
 ]
 
@@ -85,7 +86,9 @@ def pair_accuracy(C, R, X, uv_left) -> dict:
 
     Returns:
         ``rotation_deg`` (angle of ``R_right R_left^T``), ``baseline_deg`` (angle between
-        the baseline ``R_left (C_right - C_left)`` and +x), ``depth_error_median`` (the
+        the baseline ``R_left (C_right - C_left)`` and +x), ``baseline_forward_deg`` (its
+        signed elevation out of the image plane: positive when the right camera sits
+        ahead of the left along the optical axis), ``depth_error_median`` (the
         median of ``|s Z - Z_true| / Z_true`` over the points in front of the left camera
         with a known disparity, ``Z`` their depth in the left camera and ``s`` the median
         of ``Z_true / Z``: the error of the shape, whatever the reconstruction's scale),
@@ -114,6 +117,7 @@ def pair_accuracy(C, R, X, uv_left) -> dict:
     return {
         "rotation_deg": rotation,
         "baseline_deg": _angle_deg(baseline, np.array([1.0, 0.0, 0.0])),
+        "baseline_forward_deg": float(np.degrees(np.arcsin(baseline[2] * scale / BASELINE_MM))),
         "depth_error_median": float(np.median(shape_errors)) if known.any() else np.nan,
         "depth_error_median_true_baseline": float(np.median(errors)) if known.any() else np.nan,
         "n_depths": int(known.sum()),
@@ -141,4 +145,48 @@ def model_accuracy(folder) -> dict:
     accuracy = pair_accuracy(
         np.array([left.C, right.C]), np.array([left.R, right.R]), model.X[rows], left.xys[seen]
     )
-    return {**result, **accuracy}
+    return {**result, **accuracy, "vertical_disparities": vertical_disparity_fit(left, right)}
+
+
+def vertical_disparity_fit(left, right) -> dict:
+    """What the pair's own vertical disparities say of the pose, with no use of the truth.
+
+    If the calibration's claim held exactly (rectified: same rotation, baseline along +x),
+    a point's pixels would have ``v_right = v_left``. Over the points that both images of a
+    model observe (``left``, ``right``: ``course.provided.colmap_io`` images), this fits by
+    least squares
+
+        v_right - v_left = pitch + roll (u_left - CX0) + forward (v_left - CY) D / F,
+
+    where ``D = u_left - u_right + DOFFS - CROP`` is the pixel's full disparity, so ``D / F``
+    is the baseline over the depth. ``pitch`` (px) is a rotation about x, ``roll``
+    (radians) one about the optical axis, and ``forward`` (radians) the baseline's
+    component along the optical axis over its length: a right camera ahead by ``t_z``
+    magnifies its image about the principal point by ``1 + t_z / Z``. A matched point's
+    vertical disparity does not depend on its depth being right, so the fit measures the
+    claim itself, to within its standard errors (ordinary least squares).
+
+    Returns ``pitch_px``, ``roll_deg``, ``forward_deg``, their ``*_se``, and ``n``.
+    """
+    ids_left = {pid: k for k, pid in enumerate(left.point3D_ids.tolist()) if pid >= 0}
+    both = [(ids_left[pid], k) for k, pid in enumerate(right.point3D_ids.tolist())
+            if pid >= 0 and pid in ids_left]  # fmt: skip
+    if len(both) < 4:
+        return {"n": len(both)}
+    a, b = np.array(both).T
+    uv_l, uv_r = left.xys[a], right.xys[b]
+    full_disparity = uv_l[:, 0] - uv_r[:, 0] + DOFFS - CROP
+    design = np.column_stack([
+        np.ones(len(a)), uv_l[:, 0] - CX0, (uv_l[:, 1] - CY) * full_disparity / F,
+    ])  # fmt: skip
+    dv = uv_r[:, 1] - uv_l[:, 1]
+    coef, *_ = np.linalg.lstsq(design, dv, rcond=None)
+    residual = dv - design @ coef
+    variance = residual @ residual / max(len(dv) - 3, 1)
+    se = np.sqrt(np.diag(np.linalg.inv(design.T @ design)) * variance)
+    return {
+        "pitch_px": float(coef[0]), "pitch_px_se": float(se[0]),
+        "roll_deg": float(np.degrees(coef[1])), "roll_deg_se": float(np.degrees(se[1])),
+        "forward_deg": float(np.degrees(coef[2])), "forward_deg_se": float(np.degrees(se[2])),
+        "n": len(dv),
+    }  # fmt: skip
