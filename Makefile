@@ -27,8 +27,12 @@ setup: $(BIN)/.installed
 demo: setup
 	$(BIN)/course figures --solutions --out figures
 
+# The project's tests run in TEST_JOBS processes (pytest-xdist), each test file whole in
+# one of them, so that a file's shared fixtures are built once.
+TEST_JOBS ?= 2
+
 test: setup
-	$(BIN)/python -m pytest tests
+	$(BIN)/python -m pytest tests -n $(TEST_JOBS) --dist loadfile
 
 # Ends on the score: failing tests are part of a score (pytest's exit 1), not an error of make.
 grade: setup

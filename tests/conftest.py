@@ -37,12 +37,35 @@ def project_copy(tmp_path: Path) -> Path:
 def regenerated_data(tmp_path_factory) -> Path:
     """``course data --out DIR`` run once, as a user runs it: the folder holding the five
     regenerated datasets (``building``, ``nerf_scene``, ``scnerf_forward``, ``scnerf_object``,
-    ``building_nerf``). Read-only for the tests that compare them with the bundled copies."""
-    out = tmp_path_factory.mktemp("course_data")
-    env = {k: v for k, v in os.environ.items() if k != "COURSE_IMPL"}
-    done = subprocess.run(
-        [sys.executable, "-m", "course", "data", "--out", str(out)],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=900,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr[-3000:]
+    ``building_nerf``). Read-only for the tests that compare them with the bundled copies.
+
+    Under pytest-xdist the workers share it: the first to ask runs the command, under a
+    file lock in the session's common temporary folder, and the others wait for it."""
+    from filelock import FileLock
+
+    shared = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # a worker's base is a folder of the session's
+        shared = shared.parent
+    out, done_mark = shared / "course_data", shared / "course_data.done"
+    with FileLock(str(shared / "course_data.lock")):
+        if not done_mark.is_file():
+            shutil.rmtree(out, ignore_errors=True)
+            env = {k: v for k, v in os.environ.items() if k != "COURSE_IMPL"}
+            done = subprocess.run(
+                [sys.executable, "-m", "course", "data", "--out", str(out)],
+                cwd=ROOT, env=env, capture_output=True, text=True, timeout=900,
+            )  # fmt: skip
+            assert done.returncode == 0, done.stderr[-3000:]
+            done_mark.touch()
     return out
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    """The mutation score table of ``test_mutants.py``, whichever process ran it."""
+    for outcome in ("passed", "failed"):
+        for report in terminalreporter.stats.get(outcome, []):
+            for name, value in getattr(report, "user_properties", []):
+                if name == "mutation score":
+                    terminalreporter.write_sep("-", "mutation score per module (mutants that "
+                                               "lose points, named correctly)")  # fmt: skip
+                    terminalreporter.write_line(value)

@@ -166,26 +166,33 @@ def test_a_hang_costs_one_time_out(project_copy):
     body = '    F = check_array(F, "F", (3, 3))\n    x1 = check_array(x1, "x1", (None, 2))\n    x2'
     assert source.count(body) == 1
     path.write_text(source.replace(body, "    while True:\n        pass\n" + body))
+    # Room for module 2's tests on a loaded machine (several graders at once), where they
+    # take several times their idle seconds.
+    timeout = 15
     start = time.perf_counter()
-    run = grade(project_copy, "--test-timeout", "6", "-k", "test_01 or test_02")
+    run = grade(project_copy, "--test-timeout", str(timeout), "-k", "test_01 or test_02")
     seconds = time.perf_counter() - start
     module1 = run.tests("Module 1")
     calls = [t for t in module1 if "sampson" in t["name"]]
-    timed_out = [t for t in module1 if t["output"].startswith("timed out after 6 s")]
-    # The first test that calls it waits 6 s and names the function; the others fail at once.
+    timed_out = [t for t in module1 if t["output"].startswith(f"timed out after {timeout} s")]
+    # The first test that calls it waits the time-out and names the function; the others
+    # fail at once.
     assert len(timed_out) == 1, module1
     assert (
-        "timed out after 6 s in sampson_distance (course/sfm/fundamental.py)"
+        f"timed out after {timeout} s in sampson_distance (course/sfm/fundamental.py)"
         in (timed_out[0]["output"])
     )
     later = [t for t in calls if t not in timed_out]
     assert len(later) >= 3, calls
     for test in later:
         assert test["status"] == "failed"
-        assert test["output"] == "sampson_distance did not return within 6 s in an earlier test"
+        assert test["output"] == (
+            f"sampson_distance did not return within {timeout} s in an earlier test"
+        )
     # Module 2 is graded with the reference Sampson distance standing in: it loses nothing.
     assert all(t["status"] == "passed" for t in run.tests("Module 2")), run.tests("Module 2")
-    assert seconds < 2 * 6 + 30, seconds
+    # Had every call waited, the run would have taken len(calls) time-outs at least.
+    assert seconds < len(calls) * timeout, seconds
 
 
 def test_a_hanging_function_is_stopped(project_copy):

@@ -51,10 +51,9 @@ def outcomes():
     return grade_all(MUTANTS, ROOT, jobs=2)
 
 
-def test_every_mutant_loses_points_and_is_named(outcomes, capsys):
-    with capsys.disabled():
-        print("\nmutation score per module (mutants that lose points, named correctly):")
-        print(score_table(outcomes))
+def test_every_mutant_loses_points_and_is_named(outcomes, record_property):
+    # Printed at the end of the session (tests/conftest.py), from any pytest-xdist worker.
+    record_property("mutation score", score_table(outcomes))
     phrases = {m.phrase for m in MUTANTS}
     bad = [
         line

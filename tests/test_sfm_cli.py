@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
@@ -722,6 +723,7 @@ def test_an_interrupted_run_leaves_the_old_result(tmp_path, capsys, solutions, m
 def test_ctrl_c_during_the_commit_waits_for_it(tmp_path, capsys, solutions, monkeypatch):
     import os
     import signal
+    import threading
 
     data = tmp_path / "data"
     write_course_folder(data)
@@ -731,8 +733,12 @@ def test_ctrl_c_during_the_commit_waits_for_it(tmp_path, capsys, solutions, monk
     calls = []
 
     def replace_then_ctrl_c(source, target):
-        calls.append(target)
-        if len(calls) == 1:
+        # The commit's first rename in OUT, by the main thread: only there is the Ctrl-C
+        # sure to come during the commit (a rename elsewhere, say by another thread, may
+        # come before it or after).
+        commit = Path(target).parent in (out, out.resolve())
+        if commit and not calls and threading.current_thread() is threading.main_thread():
+            calls.append(target)
             # To this thread, handled before raise_signal returns: during the commit. (A
             # process-wide os.kill may land on another thread and arrive after it.)
             signal.raise_signal(signal.SIGINT)
@@ -741,6 +747,7 @@ def test_ctrl_c_during_the_commit_waits_for_it(tmp_path, capsys, solutions, monk
     monkeypatch.setattr(os, "replace", replace_then_ctrl_c)
     assert sfm_error_line(*sfm(capsys, data, "--out", out)) == "course sfm: interrupted"
     monkeypatch.undo()
+    assert calls, "the commit renamed nothing into OUT"
     # The commit went to its end: the new result, whole, and the old entries that the new
     # run does not write (ground_truth.json, matching/: no truth, no --from-images) gone.
     assert sorted(p.name for p in out.iterdir()) == [

@@ -16,6 +16,7 @@ import os
 import re
 import shutil
 import tempfile
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -73,6 +74,7 @@ class Outcome:
     possible: dict[int, float] = field(default_factory=dict)
     messages: dict[int, list[str]] = field(default_factory=dict)  # failure messages
     error: str = ""
+    seconds: float = 0.0  # wall time of its grading
 
     def lost(self, module: int) -> float:
         return self.possible.get(module, 0.0) - self.earned.get(module, 0.0)
@@ -104,6 +106,7 @@ def grade_mutant(
     (``scope="module"``) or the whole autograder (``scope="all"``); ``single_threaded``
     when other gradings run beside it (torch's threads would fight over the cores)."""
     outcome = Outcome(mutant)
+    start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix=f"mutant-{mutant.id}-") as folder:
         tree = student_tree(root, Path(folder) / "project")
         (tree / "course" / mutant.file).write_text(mutated_source(mutant, root))
@@ -118,6 +121,7 @@ def grade_mutant(
         run = run_grader(
             tree, "--test-timeout", f"{timeout_s:g}", tests=tests, env=env, timeout_s=900
         )
+        outcome.seconds = time.perf_counter() - start
         if run.results is None:
             outcome.error = run.output[-2000:]
             return outcome
@@ -176,7 +180,9 @@ def detail_lines(outcomes: list[Outcome]) -> list[str]:
         elsewhere = ", ".join(f"module {k} -{v:g}" for k, v in o.costs_elsewhere().items())
         lines.append(
             f"module {m.module} {m.id}: -{o.lost(m.module):g} of {o.possible.get(m.module, 0):g}"
-            f", {verdict}" + (f"; elsewhere: {elsewhere}" if elsewhere else "")
+            f", {verdict}"
+            + (f"; elsewhere: {elsewhere}" if elsewhere else "")
+            + f" ({o.seconds:.1f} s)"
         )
     return lines
 
