@@ -69,3 +69,25 @@ def pytest_terminal_summary(terminalreporter) -> None:
                     terminalreporter.write_sep("-", "mutation score per module (mutants that "
                                                "lose points, named correctly)")  # fmt: skip
                     terminalreporter.write_line(value)
+
+
+# The longest test files, slowest first (durations measured with ``--durations``). Under
+# pytest-xdist (``make test``) each file runs whole in one worker, in collection order:
+# starting the long ones first leaves the short ones to fill both workers at the end,
+# where a long file started last would run alone on one core.
+LONGEST_FIRST = (
+    "test_mutants.py",
+    "test_notebooks.py",
+    "test_cli.py",
+    "test_autograder.py",
+    "test_release.py",
+    "test_gradescope.py",
+    "test_scnerf_train.py",
+    "test_scnerf_figures.py",
+    "test_nerf_figures.py",
+)
+
+
+def pytest_collection_modifyitems(items) -> None:
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole

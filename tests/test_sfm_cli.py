@@ -738,16 +738,24 @@ def test_ctrl_c_during_the_commit_waits_for_it(tmp_path, capsys, solutions, monk
         # come before it or after).
         commit = Path(target).parent in (out, out.resolve())
         if commit and not calls and threading.current_thread() is threading.main_thread():
-            calls.append(target)
+            calls.append((target, signal.getsignal(signal.SIGINT)))
             # To this thread, handled before raise_signal returns: during the commit. (A
             # process-wide os.kill may land on another thread and arrive after it.)
             signal.raise_signal(signal.SIGINT)
         replace(source, target)
 
     monkeypatch.setattr(os, "replace", replace_then_ctrl_c)
-    assert sfm_error_line(*sfm(capsys, data, "--out", out)) == "course sfm: interrupted"
+    # Ctrl-C as in a terminal, whatever handler the test runner's process has set.
+    outside = signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    try:
+        status, err = sfm(capsys, data, "--out", out)
+    finally:
+        signal.signal(signal.SIGINT, outside)
     monkeypatch.undo()
     assert calls, "the commit renamed nothing into OUT"
+    assert status == 2, f"the handler when Ctrl-C came: {calls[0][1]}; {err[-500:]}"
+    assert sfm_error_line(status, err) == "course sfm: interrupted"
     # The commit went to its end: the new result, whole, and the old entries that the new
     # run does not write (ground_truth.json, matching/: no truth, no --from-images) gone.
     assert sorted(p.name for p in out.iterdir()) == [
