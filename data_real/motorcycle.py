@@ -102,7 +102,8 @@ def pair_accuracy(C, R, X, uv_left) -> dict:
     relative = R[1] @ R[0].T
     rotation = float(np.degrees(np.arccos(np.clip((np.trace(relative) - 1) / 2, -1.0, 1.0))))
     baseline = R[0] @ (C[1] - C[0])
-    scale = BASELINE_MM / np.linalg.norm(baseline)
+    length = np.linalg.norm(baseline)
+    scale = BASELINE_MM / length
     depth = scale * ((X - C[0]) @ R[0].T)[:, 2]
     col = np.rint(uv_left[:, 0]).astype(int)
     row = np.rint(uv_left[:, 1]).astype(int)
@@ -117,7 +118,7 @@ def pair_accuracy(C, R, X, uv_left) -> dict:
     return {
         "rotation_deg": rotation,
         "baseline_deg": _angle_deg(baseline, np.array([1.0, 0.0, 0.0])),
-        "baseline_forward_deg": float(np.degrees(np.arcsin(baseline[2] * scale / BASELINE_MM))),
+        "baseline_forward_deg": float(np.degrees(np.arcsin(baseline[2] / length))),
         "depth_error_median": float(np.median(shape_errors)) if known.any() else np.nan,
         "depth_error_median_true_baseline": float(np.median(errors)) if known.any() else np.nan,
         "n_depths": int(known.sum()),

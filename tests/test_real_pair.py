@@ -47,7 +47,7 @@ def test_vertical_disparity_fit_recovers_a_known_pose():
 
     from scipy.spatial.transform import Rotation
 
-    from data_real.motorcycle import BASELINE_MM, CROP, CX0, CY, DOFFS, F
+    from data_real.motorcycle import BASELINE_MM, CROP, CX0, CY, DOFFS, F, K
 
     rng = np.random.default_rng(0)
     X = np.column_stack([rng.uniform(-800, 800, 400), rng.uniform(-600, 600, 400),
@@ -56,8 +56,7 @@ def test_vertical_disparity_fit_recovers_a_known_pose():
     centre = BASELINE_MM * np.array([np.cos(forward), 0.0, np.sin(forward)])
     R = Rotation.from_rotvec(np.radians([0.01, 0.0, 0.02])).as_matrix()
     K_right = np.array([[F, 0, CX0 + DOFFS - CROP], [0, F, CY], [0, 0, 1]])
-    K_left = np.array([[F, 0, CX0], [0, F, CY], [0, 0, 1]])
-    x_left = X @ K_left.T
+    x_left = X @ K.T
     x_right = (X - centre) @ R.T @ K_right.T
     ids = np.arange(len(X))
     left = SimpleNamespace(xys=x_left[:, :2] / x_left[:, 2:], point3D_ids=ids)

@@ -747,11 +747,12 @@ def test_ctrl_c_during_the_commit_waits_for_it(tmp_path, capsys, solutions, monk
     monkeypatch.setattr(os, "replace", replace_then_ctrl_c)
     # Ctrl-C as in a terminal, whatever handler the test runner's process has set.
     outside = signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    mask = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     try:
         status, err = sfm(capsys, data, "--out", out)
     finally:
         signal.signal(signal.SIGINT, outside)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     monkeypatch.undo()
     assert calls, "the commit renamed nothing into OUT"
     assert status == 2, f"the handler when Ctrl-C came: {calls[0][1]}; {err[-500:]}"
