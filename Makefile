@@ -4,7 +4,7 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-# torch is installed first and pinned, by course/provided/setup_torch.py: with no GPU it
+# torch is installed first and pinned, by tools/setup_torch.py: with no GPU it
 # installs a CPU build (PyTorch's CPU wheel index, or a CPU wheel pip is configured to find)
 # instead of the multi-GB CUDA build; with a GPU, PyPI's default build. TORCH_PIP_ARGS, when
 # given, is passed to pip as it is and skips that choice, e.g.
@@ -17,7 +17,7 @@ TORCH_PIP_ARGS ?=
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python course/provided/setup_torch.py --quiet --spec "$(TORCH_SPEC)" \
+	$(BIN)/python tools/setup_torch.py --quiet --spec "$(TORCH_SPEC)" \
 		$(if $(TORCH_PIP_ARGS),--pip-args="$(TORCH_PIP_ARGS)")
 	$(BIN)/python -m pip install --quiet -e ".[test]"
 	touch $@

@@ -39,9 +39,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from course.provided.sfm_dataset import load_sfm_dataset  # noqa: E402
+from course.data.sfm_dataset import load_sfm_dataset  # noqa: E402
+from course.data.sfm_truth import load_sfm_ground_truth, pair_outliers  # noqa: E402
 from data_synthetic import BUNDLED_DIR  # noqa: E402
-from data_synthetic.building import load_ground_truth, pair_outliers  # noqa: E402
 from data_synthetic.scenes import random_intrinsics, sampson_error_px, two_view_problem  # noqa: E402
 from solutions.sfm.ransac import get_inliers_ransac  # noqa: E402
 
@@ -102,7 +102,7 @@ def methods() -> dict:
 def scenes(n_random: int):
     """(group, x1, x2, is_outlier, x1_clean or None, x2_clean or None)."""
     dataset = load_sfm_dataset(BUNDLED_DIR)
-    truth = load_ground_truth(BUNDLED_DIR)
+    truth = load_sfm_ground_truth(BUNDLED_DIR)
     for i, j in dataset.pairs():
         x1, x2, _ = dataset.pair(i, j)
         yield "building pairs", x1, x2, pair_outliers(dataset, truth, i, j), None, None

@@ -114,7 +114,7 @@ def relu_nerf():
 def run_one(name: str, minutes: float, out: Path, seed: int) -> dict:
     """Train row ``name`` in this process; returns its metrics and peak memory."""
     from course import impl
-    from course.provided.nerf_train import TrainOptions, train
+    from course.engine.nerf_train import TrainOptions, train
     from data_synthetic import NERF_SCENE_DIR
 
     impl.use_solutions()
@@ -139,9 +139,9 @@ def profile(steps: int, warm_up: int = 300) -> None:
     import torch.nn.functional as F
 
     from course import impl
-    from course.provided import nerf_train
-    from course.provided.nerf_config import PRESETS
-    from course.provided.occupancy import OccupancyGrid, SkipEmpty
+    from course.engine import nerf_train
+    from course.engine.nerf_config import PRESETS
+    from course.engine.occupancy import OccupancyGrid, SkipEmpty
     from data_synthetic import NERF_SCENE_DIR
 
     impl.use_solutions()

@@ -25,7 +25,7 @@ other, so rows compare at equal cost. Tables (Markdown) are printed and saved to
    budget.
 2. **object**: the full model on ``scnerf_object``, printed beside its start and beside
    the **bound**: what a bundle adjustment over the whole camera reaches on exact
-   correspondences with the measured matching noise (``course.provided.calibration_bound``).
+   correspondences with the measured matching noise (``course.evaluation.calibration_bound``).
 3. **unseen**: the same trainer, untouched, on object-centric scenes it was never tuned on
    (another focal length, principal point, k1 and image size), with their bounds.
 4. **self**: the forward-facing scene from the paper's self-calibration start
@@ -75,7 +75,7 @@ def _run(data: str, out: str, minutes: float, stages, init: str, seed: int, extr
     from course import impl
 
     impl.use_solutions()
-    from course.provided.scnerf_train import SCTrainOptions, train
+    from course.engine.scnerf_train import SCTrainOptions, train
 
     options = SCTrainOptions(
         data=Path(data), out=Path(out), stages=tuple(stages), init=init,
@@ -110,14 +110,14 @@ def matching_noise(folder: Path, out: Path) -> float:
     """
     import torch
 
-    from course.provided.blender import load_blender
-    from course.provided.calibration import load_ground_truth
-    from course.provided.correspondences import load_or_find
+    from course.data.blender import load_blender
+    from course.data.correspondences import load_or_find
+    from course.evaluation.calibration import load_calibration_ground_truth
     from solutions.scnerf.camera import SelfCalibratingCamera
     from solutions.scnerf.prd import projected_ray_distance
 
     data = load_blender(folder, "train")
-    truth = load_ground_truth(folder)
+    truth = load_calibration_ground_truth(folder)
     found = load_or_find(out / "correspondences.npz", data.images.numpy(), data.c2w.numpy())
     camera = SelfCalibratingCamera(
         data.height, data.width, torch.tensor(truth.K, dtype=torch.float32),
@@ -133,8 +133,8 @@ def matching_noise(folder: Path, out: Path) -> float:
 
 def bound(folder: Path, noise_px: float) -> dict:
     """The bundle adjustment's camera from the start of ``transforms_train.json``."""
-    from course.provided.blender import load_blender
-    from course.provided.calibration_bound import bundle_bound
+    from course.data.blender import load_blender
+    from course.evaluation.calibration_bound import bundle_bound
     from data_synthetic.scnerf_scenes import exact_correspondences, true_camera
 
     truth = true_camera(folder)

@@ -7,9 +7,9 @@ of 0.5 px per coordinate and 10% outlier matches in the matching files. Three ro
 
 - ``ours, matching files``: ``solutions.sfm.pipeline.reconstruct`` on the course files,
   with the thresholds ``course sfm`` gives it (from the matches' noise, measured by
-  ``course.provided.match_noise``);
+  ``course.engine.match_noise``);
 - ``ours, from images``: SIFT tracks of the rendered images
-  (``course.provided.features.match_images``, what ``course sfm --from-images`` does),
+  (``course.data.features.match_images``, what ``course sfm --from-images`` does),
   then the same pipeline;
 - ``pycolmap, from images``: ``pycolmap.extract_features``, ``match_exhaustive`` and
   ``incremental_mapping`` on the same images, with the known PINHOLE camera held fixed
@@ -29,7 +29,7 @@ Columns:
   files only: the noise of SIFT keypoints is unknown);
 - ``rot med/max``: rotation errors in degrees and ``centre med/max``: centre errors in %
   of the scene size (the diagonal of the true points' bounding box, 27.4 m), after the
-  similarity alignment of ``course.provided.alignment.align_cameras`` (rotation from the
+  similarity alignment of ``course.evaluation.alignment.align_cameras`` (rotation from the
   cameras' orientations, scale and translation from their centres), the same for all rows;
 - ``points ok``: the reconstructable rows of the matching files (two correct
   observations) whose point is within 1% of the scene size of the truth after a robust
@@ -67,12 +67,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from course.provided.alignment import pose_errors, reconstruction_accuracy, scene_size  # noqa: E402
-from course.provided.features import match_images  # noqa: E402
-from course.provided.sfm_command import SfMOptions, pipeline_thresholds  # noqa: E402
-from course.provided.sfm_dataset import load_sfm_dataset  # noqa: E402
+from course.data.features import match_images  # noqa: E402
+from course.data.sfm_dataset import load_sfm_dataset  # noqa: E402
+from course.data.sfm_truth import load_sfm_ground_truth  # noqa: E402
+from course.engine.sfm_command import SfMOptions, pipeline_thresholds  # noqa: E402
+from course.evaluation.alignment import (  # noqa: E402
+    pose_errors_from_centres,
+    reconstruction_accuracy,
+    scene_size,
+)
 from data_synthetic import BUNDLED_DIR  # noqa: E402
-from data_synthetic.building import load_ground_truth  # noqa: E402
 from solutions.sfm.pipeline import reconstruct  # noqa: E402
 
 NOISE_PX = 0.5
@@ -239,7 +243,9 @@ def colmap(truth, seed) -> dict:
     n_obs, n_points, n_images = len(errors), model.num_points3D(), len(ids)
     dof = 2 * n_obs - (3 * n_points + 6 * n_images - 7)
     index = ids - 1
-    e = pose_errors(Cs, Rs, truth["C"][index], truth["R"][index], size=scene_size(truth["X"]))
+    e = pose_errors_from_centres(
+        Cs, Rs, truth["C"][index], truth["R"][index], size=scene_size(truth["X"])
+    )
     shutil.rmtree(work, ignore_errors=True)
     return {
         "images": n_images,
@@ -260,7 +266,7 @@ def colmap(truth, seed) -> dict:
 def real_pair(seed, with_colmap: bool) -> dict:
     """The Motorcycle pair (data_real): ``course sfm --from-images`` and pycolmap."""
     from course import impl
-    from course.provided.sfm_command import reconstruct_dataset
+    from course.engine.sfm_command import reconstruct_dataset
     from data_real.motorcycle import K as MOTORCYCLE_K
     from data_real.motorcycle import model_accuracy, write_motorcycle
 
@@ -344,7 +350,7 @@ def main() -> None:
     parser.add_argument("--no-colmap", action="store_true", help="leave pycolmap's row out")
     args = parser.parse_args()
 
-    truth = load_ground_truth(BUNDLED_DIR)
+    truth = load_sfm_ground_truth(BUNDLED_DIR)
     rows = {}
     rows["ours, matching files"] = ours(load_sfm_dataset(BUNDLED_DIR), truth, args.seed, True)
 

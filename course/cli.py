@@ -9,7 +9,7 @@ commands (release, gradescope, grade-batch) are not offered.
 
 This module only dispatches: ``build_parser`` defines the commands and their options,
 ``COMMANDS`` maps each to its handler, and each handler calls into the module that does
-the command's job (``course sfm``: ``course.provided.sfm_command``).
+the command's job (``course sfm``: ``course.engine.sfm_command``).
 """
 
 from __future__ import annotations
@@ -159,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
         return int(text)
 
     tuning = sfm.add_argument_group(
-        "thresholds and matching (defaults: see course/provided/sfm_command.py)"
+        "thresholds and matching (defaults: see course/engine/sfm_command.py)"
     )
     tuning.add_argument("--ransac-threshold", type=positive, default=None, metavar="PX",
                         help="RANSAC's Sampson threshold for F (default: 1.96 times the "
@@ -434,25 +434,25 @@ def _data(args: argparse.Namespace) -> int:
 
 
 def _sfm(args: argparse.Namespace) -> int:
-    from .provided.sfm_command import run
+    from .engine.sfm_command import run
 
     return run(args)
 
 
 def _nerf(args: argparse.Namespace) -> int:
-    from .provided.nerf_train import run
+    from .engine.nerf_train import run
 
     return run(args)
 
 
 def _scnerf(args: argparse.Namespace) -> int:
-    from .provided.scnerf_train import run
+    from .engine.scnerf_train import run
 
     return run(args)
 
 
 def _release(args: argparse.Namespace) -> int:
-    from .provided.release import ReleaseError, write_release
+    from .instructor.release import ReleaseError, write_release
 
     try:
         out = write_release(args.out, force=args.force)
@@ -463,7 +463,7 @@ def _release(args: argparse.Namespace) -> int:
 
 
 def _gradescope(args: argparse.Namespace) -> int:
-    from .provided.gradescope import GradescopeError, build_autograder
+    from .instructor.gradescope import GradescopeError, build_autograder
 
     _output_file(args.out, args.force)
     try:
@@ -475,7 +475,7 @@ def _gradescope(args: argparse.Namespace) -> int:
 
 
 def _grade_batch(args: argparse.Namespace) -> int:
-    from .provided.grade_batch import BatchError, grade_batch
+    from .instructor.grade_batch import BatchError, grade_batch
 
     if not args.submissions.is_dir():
         raise ValueError(f"{args.submissions}/ is not a folder")

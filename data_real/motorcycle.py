@@ -129,10 +129,10 @@ def model_accuracy(folder) -> dict:
     """:func:`pair_accuracy` of a COLMAP text model in ``folder`` (ours or COLMAP's).
 
     The images are found by name (``1.png`` left, ``2.png`` right); pixels are read in the
-    course's convention (``course.provided.colmap_io.read_colmap_text``). Also returns
+    course's convention (``course.data.colmap_io.read_colmap_text``). Also returns
     ``registered`` (image names) and ``points``.
     """
-    from course.provided.colmap_io import read_colmap_text
+    from course.data.colmap_io import read_colmap_text
 
     model = read_colmap_text(folder)
     by_name = {image.name: image for image in model.images.values()}
@@ -154,7 +154,7 @@ def vertical_disparity_fit(left, right) -> dict:
 
     If the calibration's claim held exactly (rectified: same rotation, baseline along +x),
     a point's pixels would have ``v_right = v_left``. Over the points that both images of a
-    model observe (``left``, ``right``: ``course.provided.colmap_io`` images), this fits by
+    model observe (``left``, ``right``: ``course.data.colmap_io`` images), this fits by
     least squares
 
         v_right - v_left = pitch + roll (u_left - CX0) + forward (v_left - CY) D / F,

@@ -29,7 +29,8 @@ down, pixel centres staying at integer coordinates), and a radial ``distortion``
 The distortion is the model of module 12 (the self-calibrating camera), applied in
 normalised coordinates: a pixel ``x`` has ``n = K^-1 [u, v, 1]`` (first two components) and
 its ray has the undistorted direction ``R^T [n (1 + k1 r^2 + k2 r^4), 1]``, ``r^2 = n.n``;
-a point projects to the ``n`` that solves this (Newton's method, ``invert_radial``). The
+a point projects to the ``n`` that solves this (Newton's method,
+``course.provided.geometry.invert_radial``). The
 normalised coordinates do not depend on where the pixel centres are (integer here, i + 0.5
 in the NeRF frame, with ``cx``, ``cy`` shifted alike), so the coefficients mean the same in
 both frames. With the defaults (``distortion=(0, 0)``) nothing of this runs and the
@@ -64,8 +65,9 @@ are the distorted projections, so they agree with the images.
                 outlier: [[0 or 1 per triple, in row order] per row]}, ...]
 
 Point ids are numbered in file order (``matching1.txt`` first), so row k of the whole
-dataset is point k. ``load_ground_truth`` returns the same as numpy arrays, with the rows
-and observations in the order of ``course.provided.sfm_dataset.SfMDataset``.
+dataset is point k. ``course.data.sfm_truth.load_sfm_ground_truth`` returns the same as numpy
+arrays, with the rows
+and observations in the order of ``course.data.sfm_dataset.SfMDataset``.
 
 Public API
 ----------
@@ -75,10 +77,8 @@ distortion=(0, 0)) -> BuildingScene``  the rectangles, their textures and camera
 ``render_view(scene, index) -> (H, W, 3) uint8``
 ``cast_rays(planes, origin, directions) -> dict``  nearest hit (t, rectangle, a, b) per ray
 ``project_distorted(scene, index, X) -> (N, 2)``   pixels of world points in view ``index``
-``apply_radial(n, k)``, ``invert_radial(n_u, k)``  the radial model and its inverse
 ``write_building(folder, *, seed=0, noise_px=0.5, outlier_fraction=0.10, images=True, ...,
 n_views=5, image_size=(800, 600), arc_deg=40, distortion=None)``
-``load_ground_truth(folder) -> dict``
 """
 
 from __future__ import annotations
@@ -90,8 +90,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from course.provided.geometry import fundamental_from_poses, look_at, project
-from course.provided.sfm_dataset import write_sfm_dataset
+from course.data.sfm_dataset import write_sfm_dataset
+from course.provided.geometry import (
+    apply_radial,
+    fundamental_from_poses,
+    invert_radial,
+    look_at,
+    project,
+    radial_coefficients,
+)
 
 from .scenes import place_outliers, sampson_error_px
 
@@ -100,12 +107,8 @@ __all__ = [
     "IMAGE_SIZE",
     "BuildingScene",
     "Plane",
-    "apply_radial",
     "building_scene",
     "cast_rays",
-    "invert_radial",
-    "load_ground_truth",
-    "pair_outliers",
     "project_distorted",
     "render_view",
     "write_building",
@@ -431,7 +434,7 @@ def building_scene(
     width, height = (int(v) for v in image_size)
     if width < 16 or height < 16:
         raise ValueError(f"image_size must be at least 16 x 16, got {tuple(image_size)}")
-    k1, k2 = _coefficients(distortion)
+    k1, k2 = radial_coefficients(distortion)
 
     def rng(k):  # one stream per rectangle, so textures do not depend on each other
         return np.random.default_rng([seed, k])
@@ -550,61 +553,6 @@ def _sample_texture(plane: Plane, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         borderMode=cv2.BORDER_REFLECT,
     )
     return out.reshape(-1, 3)[:m]
-
-
-def _coefficients(k) -> tuple[float, float]:
-    values = np.asarray(k, dtype=np.float64).reshape(-1)
-    if values.shape != (2,) or not np.all(np.isfinite(values)):
-        raise ValueError(f"k must be two finite numbers (k1, k2), got {k!r}")
-    return float(values[0]), float(values[1])
-
-
-def apply_radial(n: np.ndarray, k) -> np.ndarray:
-    """The radial model: normalised image coordinates ``n`` (N, 2) -> ``n (1 + k1 r^2 +
-    k2 r^4)`` (N, 2), ``r^2 = n.n``: the pinhole coordinates of the pixel's ray."""
-    n = np.asarray(n, dtype=np.float64)
-    if n.ndim != 2 or n.shape[1] != 2:
-        raise ValueError(f"n must have shape (N, 2), got {n.shape}")
-    k1, k2 = _coefficients(k)
-    r2 = n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1]
-    return n * (1.0 + k1 * r2 + k2 * r2 * r2)[:, None]
-
-
-def invert_radial(n_u: np.ndarray, k, iterations: int = 50) -> np.ndarray:
-    """The inverse of :func:`apply_radial`: the ``n`` (N, 2) with ``apply_radial(n) = n_u``.
-
-    Solves ``rho (1 + k1 rho^2 + k2 rho^4) = |n_u|`` for the radius ``rho`` of ``n`` by
-    Newton's method from ``rho = |n_u|`` (for k1, k2 >= 0 the left side is increasing and
-    convex, so the iterates fall monotonically onto the root); ``n = n_u rho / |n_u|``.
-    Raises ``ValueError`` where it does not converge (a radius beyond the model's
-    monotone range, for negative coefficients).
-    """
-    n_u = np.asarray(n_u, dtype=np.float64)
-    if n_u.ndim != 2 or n_u.shape[1] != 2:
-        raise ValueError(f"n_u must have shape (N, 2), got {n_u.shape}")
-    k1, k2 = _coefficients(k)
-    rho_u = np.sqrt(n_u[:, 0] * n_u[:, 0] + n_u[:, 1] * n_u[:, 1])
-    rho = rho_u.copy()
-    for _ in range(iterations):
-        r2 = rho * rho
-        residual = rho * (1.0 + k1 * r2 + k2 * r2 * r2) - rho_u
-        slope = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2
-        with np.errstate(invalid="ignore", divide="ignore"):
-            step = residual / slope
-        rho = rho - step
-        if not np.any(np.abs(step) > 1e-15 * (1.0 + rho)):
-            break
-    r2 = rho * rho
-    residual = np.abs(rho * (1.0 + k1 * r2 + k2 * r2 * r2) - rho_u)
-    slope = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2
-    if not np.all((residual <= 1e-12 * (1.0 + rho_u)) & (rho >= 0) & (slope > 0)):
-        raise ValueError(
-            f"invert_radial: no monotone inverse for k = ({k1}, {k2}) up to the radius "
-            f"{float(rho_u.max()):.4g}"
-        )
-    with np.errstate(invalid="ignore", divide="ignore"):
-        scale = np.where(rho_u > 0, rho / rho_u, 1.0)
-    return n_u * scale[:, None]
 
 
 def _pixel_rays(
@@ -756,7 +704,7 @@ def write_building(
     """Write the building dataset into ``folder`` (created if needed); returns the folder.
 
     Files: ``calibration.txt``, ``matching1.txt ... matching{V-1}.txt`` (via
-    ``course.provided.sfm_dataset.write_sfm_dataset``), ``1.png ... V.png`` when
+    ``course.data.sfm_dataset.write_sfm_dataset``), ``1.png ... V.png`` when
     ``images`` is true, and ``ground_truth.json`` (see the module docstring). ``n_views``,
     ``image_size``, ``arc_deg`` and ``distortion`` (k1, k2) go to ``building_scene``; with
     a ``distortion`` (even (0, 0)) ``ground_truth.json`` also holds ``k1``, ``k2`` and
@@ -874,153 +822,3 @@ def write_building(
         for c in range(n_views):
             iio.imwrite(folder / f"{c + 1}.png", render_view(scene, c))
     return folder
-
-
-def load_ground_truth(folder) -> dict:
-    """Read ``ground_truth.json`` of a building dataset into numpy arrays.
-
-    Returns a dict with ``seed``, ``noise_px``, ``outlier_fraction``, ``outlier_min_px``,
-    ``dropout``, ``image_size`` (W, H), ``K`` (3, 3), ``distortion`` (k1, k2) ((0, 0)
-    when the file has none), ``image_id`` (V,), ``C`` (V, 3),
-    ``R`` (V, 3, 3), ``X`` (P, 3), ``color`` (P, 3) uint8, and, in the order of
-    ``SfMDataset`` (files in order, rows in file order, each row's own observation then
-    its triples): ``row_image`` (R,) and ``row_point`` (R,) the point of each row,
-    ``row_count`` (R,) the observations of each row (its ``n``), and ``obs_outlier``
-    (O,) bool (always False for a row's own observation).
-
-    Raises:
-        FileNotFoundError: there is no ``ground_truth.json``.
-        DatasetFormatError: (a ``ValueError``) the file is not JSON (its line named), or
-            not laid out as the module docstring says (a missing key, an array of the
-            wrong shape, repeated image ids, a point id out of range); the message names
-            the file and what is wrong.
-    """
-    from course.provided.sfm_dataset import DatasetFormatError
-
-    path = Path(folder) / "ground_truth.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist")
-    try:
-        truth = json.loads(path.read_bytes().decode("utf-8-sig"))
-    except UnicodeDecodeError:
-        raise DatasetFormatError(f"{path}: not a text file") from None
-    except json.JSONDecodeError as error:
-        raise DatasetFormatError(
-            f"{path}, line {error.lineno}: not valid JSON ({error.msg})"
-        ) from None
-
-    def bad(what: str) -> DatasetFormatError:
-        return DatasetFormatError(f"{path}: {what}")
-
-    def array(value, what: str, dtype, shape: tuple) -> np.ndarray:
-        try:
-            result = np.asarray(value, dtype=dtype)
-        except (TypeError, ValueError, OverflowError):
-            raise bad(f"{what} is not an array of numbers") from None
-        if result.ndim != len(shape) or any(
-            n is not None and n != m for n, m in zip(shape, result.shape, strict=True)
-        ):
-            expected = " x ".join("N" if n is None else str(n) for n in shape)
-            raise bad(f"{what} must be {expected}, got shape {result.shape}")
-        if dtype is np.float64 and not np.all(np.isfinite(result)):
-            raise bad(f"{what} holds a value that is not finite")
-        return result
-
-    if not isinstance(truth, dict):
-        raise bad("expected a JSON object at the top")
-    required = ("seed", "noise_px", "outlier_fraction", "outlier_min_px", "dropout",
-                "image_size", "K", "cameras", "points", "matching")  # fmt: skip
-    missing = [key for key in required if key not in truth]
-    if missing:
-        raise bad(f"missing key {missing[0]!r} (is it a building dataset's ground truth?)")
-    cameras, points, matching = truth["cameras"], truth["points"], truth["matching"]
-    if not isinstance(cameras, list) or not all(isinstance(c, dict) for c in cameras):
-        raise bad("'cameras' must be a list of {image_id, C, R}")
-    if not isinstance(points, dict) or not {"X", "color"} <= set(points):
-        raise bad("'points' must be {X, color}")
-    if not isinstance(matching, list) or not all(isinstance(f, dict) for f in matching):
-        raise bad("'matching' must be a list of {file, image_id, point_id, outlier}")
-    for what, entries, keys in (
-        ("cameras", cameras, ("image_id", "C", "R")),
-        ("matching", matching, ("image_id", "point_id", "outlier")),
-    ):
-        for k, entry in enumerate(entries):
-            absent = [key for key in keys if key not in entry]
-            if absent:
-                raise bad(f"{what}[{k}] has no {absent[0]!r}")
-
-    image_size = array(truth["image_size"], "image_size", np.int64, (2,))
-    K = array(truth["K"], "K", np.float64, (3, 3))
-    image_id = array([c["image_id"] for c in cameras], "cameras' image_id", np.int64, (None,))
-    if len(set(image_id.tolist())) != len(image_id):
-        raise bad(f"an image id appears twice in 'cameras' ({image_id.tolist()})")
-    if np.any(image_id < 1):
-        raise bad(f"cameras' image ids must be 1-based, got {image_id.min()}")
-    C = array([c["C"] for c in cameras], "cameras' C", np.float64, (len(cameras), 3))
-    R = array([c["R"] for c in cameras], "cameras' R", np.float64, (len(cameras), 3, 3))
-    X = array(points["X"], "points' X", np.float64, (None, 3))
-    color = array(points["color"], "points' color", np.int64, (len(X), 3))
-    if np.any((color < 0) | (color > 255)):
-        raise bad("points' color holds a value outside 0..255")
-
-    files = sorted(matching, key=lambda f: f["image_id"])
-    file_ids = array([f["image_id"] for f in files], "matching's image_id", np.int64, (None,))
-    if len(set(file_ids.tolist())) != len(file_ids):
-        raise bad(f"an image id appears twice in 'matching' ({file_ids.tolist()})")
-    if np.any(file_ids < 1):
-        raise bad(f"matching's image ids must be 1-based, got {file_ids.min()}")
-    row_images, row_points, row_counts, flags = [], [], [], []
-    for f in files:
-        name = f.get("file", f"matching{f['image_id']}.txt")
-        point_id = array(f["point_id"], f"{name}'s point_id", np.int64, (None,))
-        outlier = f["outlier"]
-        if not isinstance(outlier, list) or len(outlier) != len(point_id):
-            raise bad(f"{name}'s outlier must have one list per row ({len(point_id)})")
-        for row in outlier:
-            if not isinstance(row, list) or not all(v in (0, 1) for v in row):
-                raise bad(f"{name}'s outlier must hold lists of 0 or 1, one per triple")
-            flags.append(0)
-            flags.extend(row)
-        row_images.append(np.full(len(point_id), f["image_id"], dtype=np.int64))
-        row_points.append(point_id)
-        row_counts.append(np.array([1 + len(row) for row in outlier], dtype=np.int64))
-    row_point = np.concatenate(row_points) if row_points else np.zeros(0, np.int64)
-    if len(row_point) and (row_point.min() < 0 or row_point.max() >= len(X)):
-        raise bad(f"a point id is outside 0..{len(X) - 1}, the points' indices")
-    try:
-        distortion = (float(truth.get("k1", 0.0)), float(truth.get("k2", 0.0)))
-    except (TypeError, ValueError):
-        raise bad("k1 and k2 must be numbers") from None
-    return {
-        "seed": truth["seed"],
-        "noise_px": truth["noise_px"],
-        "outlier_fraction": truth["outlier_fraction"],
-        "outlier_min_px": truth["outlier_min_px"],
-        "dropout": truth["dropout"],
-        "image_size": tuple(int(v) for v in image_size),
-        "K": K,
-        "distortion": distortion,
-        "image_id": image_id,
-        "C": C,
-        "R": R,
-        "X": X,
-        "color": color.astype(np.uint8),
-        "row_image": np.concatenate(row_images) if row_images else np.zeros(0, np.int64),
-        "row_point": row_point,
-        "row_count": np.concatenate(row_counts) if row_counts else np.zeros(0, np.int64),
-        "obs_outlier": np.array(flags, dtype=bool),
-    }
-
-
-def pair_outliers(dataset, truth: dict, i: int, j: int) -> np.ndarray:
-    """Which matches of ``dataset.pair(i, j)`` are wrong, from the ground truth.
-
-    A match between images i and j is an outlier when either of its two observations was
-    replaced by a random pixel. Returns a bool mask aligned with ``dataset.pair(i, j)``.
-    """
-    _, _, rows = dataset.pair(i, j)
-    bad = np.zeros((2, dataset.n_rows), dtype=bool)
-    for k, image in enumerate((i, j)):
-        seen = dataset.obs_image == image
-        bad[k, dataset.obs_row[seen]] = truth["obs_outlier"][seen]
-    return bad[0, rows] | bad[1, rows]

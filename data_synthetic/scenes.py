@@ -406,7 +406,7 @@ class MultiViewScene:
     image_size: tuple[int, int]
 
     def dataset_rows(self) -> list[tuple[int, tuple, list[tuple[int, float, float]]]]:
-        """The scene as rows for ``course.provided.sfm_dataset.write_sfm_dataset``.
+        """The scene as rows for ``course.data.sfm_dataset.write_sfm_dataset``.
 
         Camera ``c`` is image ``c + 1``; each point becomes one row in the file of the
         first camera that sees it, with its observed pixels.

@@ -35,7 +35,7 @@ centre of pixel column i, row j is ``(i + 0.5, j + 0.5)``. The ray through ``(u,
 so the ray parameter ``t`` of a hit is its z-depth (``pixel_rays``). With this pixel -> ray
 convention barrel distortion is ``k1 > 0``: a pixel near the border sees a ray further out.
 Projection (``project_points``) inverts the radial factor, ``rho (1 + k1 rho^2 + k2 rho^4)
-= |n_u|``, by Newton's method (``data_synthetic.building.invert_radial``; increasing for
+= |n_u|``, by Newton's method (``course.provided.geometry.invert_radial``; increasing for
 k1, k2 >= 0, so one root). The true camera of a W x H dataset, with ``s = W / 128``::
 
     fx = 112 s, fy = 111 s      (horizontal field of view 59.5 degrees)
@@ -129,7 +129,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from course.provided.geometry import look_at, opencv_to_opengl
+from course.provided.geometry import apply_radial, invert_radial, look_at, opencv_to_opengl
 
 from .building import (
     Plane,
@@ -138,9 +138,7 @@ from .building import (
     _fractal,
     _json_text,
     _sample_texture,
-    apply_radial,
     cast_rays,
-    invert_radial,
     write_building,
 )
 from .nerf_scene import _hit_sphere

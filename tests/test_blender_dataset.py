@@ -1,4 +1,4 @@
-"""The Blender-format dataset reader (course/provided/blender.py) and the OpenGL/OpenCV helper."""
+"""The Blender-format dataset reader (course/data/blender.py) and the OpenGL/OpenCV helper."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from course.provided.blender import BlenderFormatError, load_blender, load_blender_splits
+from course.data.blender import BlenderFormatError, load_blender, load_blender_splits
 from course.provided.geometry import look_at, opencv_to_opengl, opengl_to_opencv
 from data_synthetic import NERF_SCENE_DIR
 

@@ -10,10 +10,11 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
+from course.data.sfm_dataset import load_sfm_dataset, write_sfm_dataset
+from course.data.sfm_truth import load_sfm_ground_truth
 from course.provided.geometry import depth, fundamental_from_poses, project, rotation_angle_deg
-from course.provided.sfm_dataset import load_sfm_dataset, write_sfm_dataset
 from data_synthetic import BUNDLED_DIR
-from data_synthetic.building import COURSE_K, load_ground_truth, write_building
+from data_synthetic.building import COURSE_K, write_building
 from data_synthetic.scenes import (
     multi_view_scene,
     pure_rotation_problem,
@@ -230,7 +231,7 @@ def regenerated(regenerated_data):
 
 @pytest.fixture(scope="module")
 def bundled():
-    return load_sfm_dataset(BUNDLED_DIR), load_ground_truth(BUNDLED_DIR)
+    return load_sfm_dataset(BUNDLED_DIR), load_sfm_ground_truth(BUNDLED_DIR)
 
 
 def tokens(text: str) -> list[str]:
@@ -363,7 +364,7 @@ def test_write_building_without_noise(tmp_path):
         tmp_path, seed=3, noise_px=0.0, outlier_fraction=0.0, images=False, n_tracks=500
     )
     assert not list(folder.glob("*.png"))
-    ds, gt = load_sfm_dataset(folder), load_ground_truth(folder)
+    ds, gt = load_sfm_dataset(folder), load_sfm_ground_truth(folder)
     assert ds.n_images == 5 and ds.n_rows == 500 and not gt["obs_outlier"].any()
     point = gt["row_point"][ds.obs_row]
     for c in range(5):
@@ -371,7 +372,7 @@ def test_write_building_without_noise(tmp_path):
         x = project(gt["K"], gt["C"][c], gt["R"][c], gt["X"][point[m]])
         # Only the printed decimals: 4 for pixels, 6 (metres) for X.
         np.testing.assert_allclose(ds.obs_uv[m], x, atol=1e-3)
-    other = load_ground_truth(
+    other = load_sfm_ground_truth(
         write_building(tmp_path / "seed4", seed=4, images=False, n_tracks=500)
     )
     assert not np.allclose(gt["X"], other["X"])

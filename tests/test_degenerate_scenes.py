@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from course.data.sfm_dataset import load_sfm_dataset, write_sfm_dataset
+from course.engine.match_noise import match_noise, thresholds
 from course.provided.geometry import depth, look_at, project
-from course.provided.match_noise import match_noise, thresholds
-from course.provided.sfm_dataset import load_sfm_dataset, write_sfm_dataset
 from course.provided.two_view import (
     HOMOGRAPHY_FACTOR,
     classify_pair,

@@ -1,4 +1,4 @@
-"""``course sfm`` writes the SfM cameras as a NeRF dataset (``course.provided.nerf_export``).
+"""``course sfm`` writes the SfM cameras as a NeRF dataset (``course.data.nerf_export``).
 
 The command runs once on the bundled building (5 views, with images and a ground truth);
 the tests read what it wrote back with the NeRF loader and check it against the COLMAP
@@ -16,14 +16,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from course.provided.blender import load_blender
-from course.provided.colmap_io import read_colmap_text
+from course.data.blender import load_blender
+from course.data.colmap_io import read_colmap_text
+from course.data.nerf_export import near_far, split_images, write_transforms
+from course.data.sfm_dataset import load_sfm_dataset
+from course.data.sfm_truth import load_sfm_ground_truth
 from course.provided.geometry import depth, opengl_to_opencv, project
-from course.provided.nerf_export import near_far, split_images, write_transforms
 from course.provided.reconstruction import Reconstruction
-from course.provided.sfm_dataset import load_sfm_dataset
 from data_synthetic import BUNDLED_DIR
-from data_synthetic.building import load_ground_truth
 
 from .test_cli import course
 
@@ -138,7 +138,7 @@ def test_near_and_far_bracket_the_observed_depths(building):
 
 def test_ground_truth_json_holds_the_true_camera_and_poses_of_the_same_frames(building):
     out = building["out"]
-    truth = load_ground_truth(BUNDLED_DIR)
+    truth = load_sfm_ground_truth(BUNDLED_DIR)
     exported = json.loads((out / "ground_truth.json").read_text())
     K = truth["K"]
     assert exported["fl_x"] == K[0, 0] and exported["fl_y"] == K[1, 1]

@@ -14,8 +14,8 @@ import matplotlib
 import pytest
 
 from course import figures, impl
+from course.engine import nerf_train
 from course.figures import m09_rays_encoding, nerf_model
-from course.provided import nerf_train
 from data_synthetic import NERF_SCENE_DIR
 
 from .test_figures import sections_of

@@ -25,10 +25,9 @@ import pytest
 import torch
 
 from course.cli import main
-from course.provided.blender import load_blender
-from course.provided.metrics import image_psnr, psnr
-from course.provided.nerf_config import PRESETS
-from course.provided.nerf_train import (
+from course.data.blender import load_blender
+from course.engine.nerf_config import PRESETS
+from course.engine.nerf_train import (
     CHECKPOINT,
     CHECKPOINT_KEYS,
     TrainingError,
@@ -41,6 +40,7 @@ from course.provided.nerf_train import (
     scene_cube,
     train,
 )
+from course.provided.metrics import image_psnr, psnr
 from data_synthetic import NERF_SCENE_DIR
 from solutions.nerf.model import NeRF
 

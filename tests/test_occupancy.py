@@ -1,4 +1,4 @@
-"""The NeRF trainer's occupancy grid (``course/provided/occupancy.py``) and its scene cube.
+"""The NeRF trainer's occupancy grid (``course/engine/occupancy.py``) and its scene cube.
 
 The cube is the scene's box: points outside it are empty, as inside an empty cell. The
 grid's visual hull is carved from the bundled scene's training silhouettes and checked
@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 import torch
 
-from course.provided.blender import load_blender
-from course.provided.nerf_train import scene_cube
-from course.provided.occupancy import OccupancyGrid, SkipEmpty
+from course.data.blender import load_blender
+from course.engine.nerf_train import scene_cube
+from course.engine.occupancy import OccupancyGrid, SkipEmpty
 from data_synthetic import NERF_SCENE_DIR
 from solutions.nerf.model import NeRF
 from solutions.nerf.rays import get_rays

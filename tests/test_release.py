@@ -172,7 +172,7 @@ def test_the_makefile_and_readme_are_the_students(release):
         assert re.search(rf"^{target}:", makefile, re.MULTILINE), target
     spec = re.search(r"^TORCH_SPEC \?= (\S+)", (ROOT / "Makefile").read_text(), re.M).group(1)
     assert f"TORCH_SPEC ?= {spec}" in makefile
-    assert "course/provided/setup_torch.py --quiet --spec" in makefile
+    assert "tools/setup_torch.py --quiet --spec" in makefile
     readme = (release / "README.md").read_text()
     for words in ("make setup", "pytest course/", "jupyter lab notebooks/", "| Module 1: "):
         assert words in readme, words

@@ -14,8 +14,8 @@ import matplotlib
 import pytest
 
 from course import figures, impl
+from course.engine import scnerf_train
 from course.figures import m12_camera, m13_prd_curriculum, scnerf_model
-from course.provided import scnerf_train
 from data_synthetic import SCNERF_FORWARD_DIR
 
 from .test_figures import sections_of

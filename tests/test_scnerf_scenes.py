@@ -10,9 +10,10 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from course.provided.blender import load_blender
-from course.provided.geometry import project, rotation_angle_deg
-from course.provided.sfm_dataset import load_sfm_dataset
+from course.data.blender import load_blender
+from course.data.sfm_dataset import load_sfm_dataset
+from course.data.sfm_truth import load_sfm_ground_truth
+from course.provided.geometry import apply_radial, invert_radial, project, rotation_angle_deg
 from data_synthetic import (
     BUILDING_NERF_DIR,
     BUNDLED_DIR,
@@ -22,10 +23,7 @@ from data_synthetic import (
 from data_synthetic.building import (
     COURSE_K,
     IMAGE_SIZE,
-    apply_radial,
     building_scene,
-    invert_radial,
-    load_ground_truth,
     project_distorted,
 )
 from data_synthetic.building import render_view as render_building
@@ -369,7 +367,7 @@ def test_small_size_works(small):
 
 @pytest.fixture(scope="module")
 def building_nerf():
-    return load_sfm_dataset(BUILDING_NERF_DIR), load_ground_truth(BUILDING_NERF_DIR)
+    return load_sfm_dataset(BUILDING_NERF_DIR), load_sfm_ground_truth(BUILDING_NERF_DIR)
 
 
 def test_building_nerf_layout(building_nerf):
@@ -455,7 +453,7 @@ def test_building_nerf_points_have_the_rendered_colours(building_nerf):
 
 def test_old_building_unchanged_by_construction():
     """The defaults are the 5-view dataset: same cameras, K and size, no distortion keys."""
-    gt = load_ground_truth(BUNDLED_DIR)
+    gt = load_sfm_ground_truth(BUNDLED_DIR)
     scene = building_scene(gt["seed"])
     assert scene.image_size == IMAGE_SIZE and scene.distortion == (0.0, 0.0)
     np.testing.assert_array_equal(scene.K, COURSE_K)

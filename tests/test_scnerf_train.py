@@ -14,20 +14,20 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from course import cli
-from course.provided import correspondences as matching
-from course.provided import scnerf_train
-from course.provided.alignment import Similarity
-from course.provided.blender import load_blender
-from course.provided.calibration import (
+from course.data import correspondences as matching
+from course.data.blender import load_blender
+from course.engine import scnerf_train
+from course.engine.scnerf_train import SCTrainOptions, camera_frame_rays, train
+from course.evaluation.alignment import Similarity
+from course.evaluation.calibration import (
     camera_errors,
     image_pixels,
-    load_ground_truth,
+    load_calibration_ground_truth,
     map_poses,
     pixel_ray_error,
-    pose_errors,
+    pose_errors_from_c2w,
     true_directions,
 )
-from course.provided.scnerf_train import SCTrainOptions, camera_frame_rays, train
 from data_synthetic.scnerf_scenes import write_scnerf_forward, write_scnerf_object
 from solutions.scnerf.camera import SelfCalibratingCamera
 from solutions.scnerf.prd import projected_ray_distance
@@ -138,7 +138,7 @@ def test_resume_continues_the_run(dataset, tmp_path):
 
 def test_correspondences_are_in_the_pixel_frame_of_K(dataset, tmp_path):
     data = load_blender(dataset, "train")
-    truth = load_ground_truth(dataset)
+    truth = load_calibration_ground_truth(dataset)
     found = matching.load_or_find(tmp_path / "c.npz", data.images.numpy(), data.c2w.numpy())
     assert len(found) > 100
     camera = SelfCalibratingCamera(
@@ -199,15 +199,15 @@ def test_pose_errors_ignore_a_similarity():
     c2w[:, :3, :3] = Rotation.random(6, random_state=1).as_matrix()
     c2w[:, :3, 3] = rng.normal(size=(6, 3))
     similarity = Similarity(2.5, Rotation.random(random_state=2).as_matrix(), np.ones(3))
-    errors = pose_errors(map_poses(similarity, c2w), c2w)
+    errors = pose_errors_from_c2w(map_poses(similarity, c2w), c2w)
     assert errors["rotation_deg_max"] < 1e-6 and errors["centre_error_max"] < 1e-6
     c2w_off = c2w.copy()
     c2w_off[0, :3, :3] = Rotation.from_euler("z", 1.0, degrees=True).as_matrix() @ c2w[0, :3, :3]
-    assert pose_errors(c2w_off, c2w)["rotation_deg_max"] > 0.5
+    assert pose_errors_from_c2w(c2w_off, c2w)["rotation_deg_max"] > 0.5
 
 
 def test_the_trainer_measures_the_camera_it_trains(dataset):
-    truth = load_ground_truth(dataset)
+    truth = load_calibration_ground_truth(dataset)
     data = load_blender(dataset, "train")
     camera = SelfCalibratingCamera(
         data.height, data.width, torch.tensor(truth.K, dtype=torch.float32),

@@ -1,4 +1,4 @@
-"""course/provided/setup_torch.py: which torch build ``make setup`` installs, and why."""
+"""tools/setup_torch.py: which torch build ``make setup`` installs, and why."""
 
 from __future__ import annotations
 
@@ -8,10 +8,11 @@ import sys
 
 import pytest
 
-from course.provided import setup_torch
-from course.provided.setup_torch import CPU_INDEX, decide
+from .helpers import ROOT, load_tool
 
-from .helpers import ROOT
+# The set-up script runs before the package is installed, so it lives outside it (tools/).
+setup_torch = load_tool("setup_torch")
+CPU_INDEX, decide = setup_torch.CPU_INDEX, setup_torch.decide
 
 SPEC = "torch==2.13.0"
 
@@ -122,7 +123,7 @@ def test_the_makefile_installs_torch_with_the_script():
     assert re.search(r"^TORCH_SPEC \?= torch==", makefile, re.M)
     assert re.search(r"^TORCH_PIP_ARGS \?=", makefile, re.M)
     recipe = makefile.split("$(BIN)/.installed:", 1)[1].split("\n\n", 1)[0]
-    assert "$(BIN)/python course/provided/setup_torch.py" in recipe
+    assert "$(BIN)/python tools/setup_torch.py" in recipe
     assert '--spec "$(TORCH_SPEC)"' in recipe and "$(TORCH_PIP_ARGS)" in recipe
     assert "pip install --quiet $(TORCH_PIP_ARGS)" not in recipe
 
@@ -131,7 +132,7 @@ def test_the_script_prints_a_pip_command_without_installing():
     # Runs detection on this machine (a dry run of pip), so only the outcome's shape is
     # checked: the decision text depends on the machine's GPU and pip configuration.
     done = subprocess.run(
-        [sys.executable, "course/provided/setup_torch.py", "--spec", SPEC, "--print"],
+        [sys.executable, "tools/setup_torch.py", "--spec", SPEC, "--print"],
         cwd=ROOT,
         capture_output=True,
         text=True,

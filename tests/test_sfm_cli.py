@@ -16,7 +16,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from course.provided.colmap_io import read_colmap_text, read_ply, write_colmap_text, write_ply
+from course.data.colmap_io import read_colmap_text, read_ply, write_colmap_text, write_ply
 from course.provided.geometry import project, rotation_from_quaternion
 from course.provided.reconstruction import Reconstruction, StageRecord
 from data_synthetic import BUNDLED_DIR
@@ -118,7 +118,7 @@ def test_the_colmap_model_agrees_with_the_report_and_the_ply(building_run):
 
 
 def test_the_colmap_model_is_the_reconstruction(building_run):
-    from course.provided.sfm_dataset import load_sfm_dataset
+    from course.data.sfm_dataset import load_sfm_dataset
     from solutions.sfm.pipeline import reconstruct
 
     done, out = building_run
@@ -705,7 +705,7 @@ def test_an_empty_out_is_refused(tmp_path, capsys, monkeypatch):
 
 
 def test_an_interrupted_run_leaves_the_old_result(tmp_path, capsys, solutions, monkeypatch):
-    import course.provided.sfm_command as command
+    import course.engine.sfm_command as command
 
     data = tmp_path / "data"
     write_course_folder(data)
@@ -847,13 +847,13 @@ BAD_TRUTHS = {
 
 
 @pytest.mark.parametrize("edit, message", BAD_TRUTHS.values(), ids=BAD_TRUTHS.keys())
-def test_load_ground_truth_names_the_file_and_the_problem(tmp_path, edit, message):
-    from course.provided.sfm_dataset import DatasetFormatError
-    from data_synthetic.building import load_ground_truth
+def test_load_sfm_ground_truth_names_the_file_and_the_problem(tmp_path, edit, message):
+    from course.data.sfm_dataset import DatasetFormatError
+    from course.data.sfm_truth import load_sfm_ground_truth
 
     (tmp_path / "ground_truth.json").write_text(json.dumps(broken_truth(edit)))
     with pytest.raises(DatasetFormatError, match=re.escape(f"ground_truth.json: {message}")):
-        load_ground_truth(tmp_path)
+        load_sfm_ground_truth(tmp_path)
     (tmp_path / "ground_truth.json").write_text('{\n  "seed": 0,\n  oops\n}\n')
     with pytest.raises(DatasetFormatError, match=r"ground_truth\.json, line 3: not valid JSON"):
-        load_ground_truth(tmp_path)
+        load_sfm_ground_truth(tmp_path)

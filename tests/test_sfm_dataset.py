@@ -1,4 +1,4 @@
-"""The course SfM dataset reader and writer (course/provided/sfm_dataset.py).
+"""The course SfM dataset reader and writer (course/data/sfm_dataset.py).
 
 Every dataset here is written inline as text, so each test shows the exact bytes it reads.
 """
@@ -12,7 +12,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from course.provided.sfm_dataset import (
+from course.data.sfm_dataset import (
     DatasetFormatError,
     SfMDataset,
     load_sfm_dataset,

@@ -128,15 +128,15 @@ class Context:
 
     @cached_property
     def dataset(self):
-        from course.provided.sfm_dataset import load_sfm_dataset
+        from course.data.sfm_dataset import load_sfm_dataset
 
         return load_sfm_dataset(self.data_dir)
 
     @cached_property
     def truth(self) -> dict:
-        from data_synthetic.building import load_ground_truth
+        from course.data.sfm_truth import load_sfm_ground_truth
 
-        return load_ground_truth(self.data_dir)
+        return load_sfm_ground_truth(self.data_dir)
 
     def save(self, figure, name: str) -> str:
         self.saved.append(name)

@@ -5,9 +5,9 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
+from course.data.sfm_truth import pair_outliers
 from course.provided.geometry import fundamental_from_poses
 from course.provided.plotting import draw_epipolar_lines
-from data_synthetic.building import pair_outliers
 from data_synthetic.scenes import sampson_error_px
 
 from .. import impl

@@ -9,8 +9,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from tqdm.auto import tqdm
 
+from course.data.sfm_truth import pair_outliers
 from course.provided.plotting import draw_matches
-from data_synthetic.building import pair_outliers
 from data_synthetic.scenes import sampson_error_px
 
 from .. import impl

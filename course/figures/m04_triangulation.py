@@ -12,8 +12,8 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
+from course.data.sfm_truth import pair_outliers
 from course.provided.geometry import depth, reprojection_errors, rotation_angle_deg
-from data_synthetic.building import pair_outliers
 
 from .. import impl
 from . import Section, Table

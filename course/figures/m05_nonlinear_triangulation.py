@@ -15,8 +15,8 @@ import time
 import matplotlib.pyplot as plt
 import numpy as np
 
+from course.data.sfm_truth import pair_outliers
 from course.provided.geometry import reprojection_errors
-from data_synthetic.building import pair_outliers
 
 from .. import impl
 from . import Section, Table

@@ -13,7 +13,7 @@ import time
 import matplotlib.pyplot as plt
 import numpy as np
 
-from course.provided.alignment import align_cameras, pose_errors, scene_size
+from course.evaluation.alignment import align_cameras, pose_errors_from_centres, scene_size
 
 from .. import impl
 from . import Section, Table
@@ -26,7 +26,9 @@ PROVIDES: tuple[str, ...] = ("reconstruction",)
 def _aligned_poses(rec, truth, C, R):
     """Errors of the cameras (C, R) (in rec's image order) after their own alignment."""
     index = rec.image_ids - 1
-    return pose_errors(C, R, truth["C"][index], truth["R"][index], size=scene_size(truth["X"]))
+    return pose_errors_from_centres(
+        C, R, truth["C"][index], truth["R"][index], size=scene_size(truth["X"])
+    )
 
 
 def _draw_cameras(ax, C, R, color, label, length=1.5, marker="o"):

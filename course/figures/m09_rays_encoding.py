@@ -89,8 +89,8 @@ def draw_rays(ax, rays_o, rays_d, near, far, every):
 
 def rays_figure(rays, data_dir=NERF_SCENE_DIR, view=TEST_VIEW, every=None):
     """The 3D figure of the rays of test camera ``view``, drawn with ``rays.get_rays``."""
-    from course.provided.blender import load_blender
-    from course.provided.nerf_train import views_cube
+    from course.data.blender import load_blender
+    from course.engine.nerf_train import views_cube
 
     test = load_blender(data_dir, "test")
     train = load_blender(data_dir, "train")

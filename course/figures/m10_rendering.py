@@ -32,8 +32,8 @@ def render_one_ray(nerf, view=TEST_VIEW, pixel=PIXEL, data_dir=NERF_SCENE_DIR) -
     Returns a dict: ``coarse`` and ``fine`` (the passes, as numpy arrays), ``true_depth``,
     ``near``, ``far``, ``n_coarse``, ``n_fine``, ``image`` (the test view, (H, W, 3)).
     """
-    from course.provided.blender import load_blender
-    from course.provided.occupancy import SkipEmpty
+    from course.data.blender import load_blender
+    from course.engine.occupancy import SkipEmpty
 
     rays = impl.load("nerf.rays")
     model = impl.load("nerf.model")

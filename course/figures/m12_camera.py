@@ -7,9 +7,9 @@ camera of ``ground_truth.json``:
 
 - where the rays of a grid of pixels land in the true camera's image, start and learned
   (as the SCNeRF paper's figure of initial and calibrated rays), as magnified arrows;
-- the pixel-ray error of every pixel (``course.provided.calibration.pixel_ray_error``);
+- the pixel-ray error of every pixel (``course.evaluation.calibration.pixel_ray_error``);
 - the radial displacement against the distance from the principal point, true and learned;
-- the focal-depth valley (``course.provided.calibration_bound.focal_valley``): the best
+- the focal-depth valley (``course.evaluation.calibration_bound.focal_valley``): the best
   bundle-adjustment cost with the focal length held off the truth, on exact
   correspondences, for the forward-facing scene and the object-centric one;
 
@@ -51,7 +51,7 @@ VALLEY_SCENES = {"scnerf_forward (forward-facing)": SCNERF_FORWARD_DIR,
 def ray_displacements(camera, truth, stride: int = ARROW_STRIDE) -> tuple[np.ndarray, np.ndarray]:
     """``(pixels (M, 2), displacement (M, 2))``: a grid of pixels, and how far from each
     the camera's ray through it lands in the true camera's image (px)."""
-    from course.provided.calibration import image_pixels
+    from course.evaluation.calibration import image_pixels
 
     pixels = image_pixels(camera.height, camera.width, stride)
     pixels = pixels + (stride - 1) / 2  # centred in the image
@@ -62,13 +62,13 @@ def landings_of(camera, truth, pixels: np.ndarray) -> np.ndarray:
     """Pixels (M, 2) where ``camera``'s rays of ``pixels`` land in the true camera's image.
 
     The bundle is first turned by the one rotation that best aligns it with the true rays
-    of the same pixels, as :func:`~course.provided.calibration.pixel_ray_error` does (a
+    of the same pixels, as :func:`~course.evaluation.calibration.pixel_ray_error` does (a
     common rotation of the camera frame trades off with the poses: no camera error).
     """
-    from course.provided.alignment import project_to_rotation
-    from course.provided.calibration import true_directions
-    from course.provided.calibration_bound import project
-    from course.provided.scnerf_train import camera_frame_rays
+    from course.engine.scnerf_train import camera_frame_rays
+    from course.evaluation.alignment import project_to_rotation
+    from course.evaluation.calibration import true_directions
+    from course.evaluation.calibration_bound import project
 
     a = _unit(camera_frame_rays(camera, pixels))
     b = _unit(true_directions(truth.K, truth.distortion, pixels))
@@ -82,8 +82,8 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 def pixel_errors(camera, truth) -> tuple[float, np.ndarray]:
     """``(median, (H, W) image)``: the pixel-ray error (px) of every pixel of ``camera``."""
-    from course.provided.calibration import image_pixels, pixel_ray_error, true_directions
-    from course.provided.scnerf_train import camera_frame_rays
+    from course.engine.scnerf_train import camera_frame_rays
+    from course.evaluation.calibration import image_pixels, pixel_ray_error, true_directions
 
     pixels = image_pixels(camera.height, camera.width)
     median, errors = pixel_ray_error(
@@ -215,7 +215,7 @@ def valley_settings() -> tuple[np.ndarray, int, int]:
 
 def focal_valleys(deltas, n_points: int, n_cameras: int | None = None, scenes=None) -> dict:
     """The RMS cost (px) along the focal-depth valley of each scene (name -> folder)."""
-    from course.provided.calibration_bound import focal_valley
+    from course.evaluation.calibration_bound import focal_valley
 
     valleys = {}
     for name, folder in (scenes or VALLEY_SCENES).items():
@@ -296,13 +296,13 @@ def _errors_row(name: str, report: dict) -> list:
 
 
 def render(context) -> Section:
-    from course.provided.blender import load_blender
-    from course.provided.calibration import load_ground_truth
-    from course.provided.scnerf_train import calibration_report
+    from course.data.blender import load_blender
+    from course.engine.scnerf_train import calibration_report
+    from course.evaluation.calibration import load_calibration_ground_truth
 
     full = trained_scnerf(context, "full")
     data_dir = full.data_dir
-    truth = load_ground_truth(data_dir)
+    truth = load_calibration_ground_truth(data_dir)
     train = load_blender(data_dir, "train")
     train_true = truth.poses(train.file_paths)
     start, learned = start_camera(data_dir), full.camera()

@@ -246,8 +246,8 @@ def bench_tables(path=BENCH_RESULTS) -> tuple[str, list[Table]]:
 
 
 def render(context) -> Section:
-    from course.provided.blender import load_blender
-    from course.provided.correspondences import load_or_find
+    from course.data.blender import load_blender
+    from course.data.correspondences import load_or_find
 
     runs = {name: trained_scnerf(context, name) for name in RUNS}
     full = runs["full"]

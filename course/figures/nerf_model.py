@@ -1,7 +1,7 @@
 """The NeRF that the figures of modules 10 and 11 show: trained once, then reused.
 
 The first module that needs it (module 10, by the files' order) trains the bundled scene
-``data_synthetic/nerf_scene`` with ``course.provided.nerf_train`` into ``OUT/nerf/``: the
+``data_synthetic/nerf_scene`` with ``course.engine.nerf_train`` into ``OUT/nerf/``: the
 checkpoint, ``metrics.json``, the test renders and the orbit GIF. Beside them
 ``OUT/nerf/cache.json`` records what made them: the implementation (``course`` or
 ``solutions``), a hash of its NeRF exercise files, the preset, the time budget and a hash
@@ -45,7 +45,7 @@ OUTPUTS = ("checkpoint.pt", "checkpoint.pt.tmp", "metrics.json", "orbit.gif", "t
 
 def budget() -> tuple[str, float]:
     """``(preset, minutes)``: the defaults, or the environment's overrides."""
-    from course.provided.nerf_config import PRESETS
+    from course.engine.nerf_config import PRESETS
 
     preset = os.environ.get(PRESET_VARIABLE, "").strip() or NERF_PRESET
     if preset not in PRESETS:
@@ -103,7 +103,7 @@ class TrainedNeRF:
     def models(self):
         """``(preset, coarse, fine, grid)`` from the checkpoint, on the CPU, in eval mode."""
         if self._models is None:
-            from course.provided.nerf_train import load_checkpoint, models_from_checkpoint
+            from course.engine.nerf_train import load_checkpoint, models_from_checkpoint
 
             state = load_checkpoint(self.checkpoint, "cpu")
             preset, coarse, fine, grid = models_from_checkpoint(state, "cpu")
@@ -158,14 +158,14 @@ def _evaluate(folder: Path, data_dir: Path) -> dict:
     """
     import time
 
-    from course.provided.nerf_train import (
+    from course.engine.nerf_train import (
         load_checkpoint,
         load_views,
         models_from_checkpoint,
         write_orbit,
         write_renders,
     )
-    from course.provided.occupancy import SkipEmpty
+    from course.engine.occupancy import SkipEmpty
 
     start = time.perf_counter()
     state = load_checkpoint(folder / "checkpoint.pt", "cpu")
@@ -188,7 +188,7 @@ def _evaluate(folder: Path, data_dir: Path) -> dict:
 def _load_or_train(folder: Path, data_dir: Path) -> TrainedNeRF:
     from tqdm.auto import tqdm
 
-    from course.provided.nerf_train import TrainOptions, train
+    from course.engine.nerf_train import TrainOptions, train
 
     key = cache_key(data_dir)
     metrics = _cached(folder, key)

@@ -1,6 +1,6 @@
 """The self-calibrating NeRFs that the figures of modules 12 and 13 show: trained once, then reused.
 
-Two runs of ``course.provided.scnerf_train`` on the bundled forward-facing scene
+Two runs of ``course.engine.scnerf_train`` on the bundled forward-facing scene
 ``data_synthetic/scnerf_forward``, both from the camera of its ``transforms_*.json`` (focal
 9 % long, principal point centred, no distortion, poses 1 to 2 degrees off):
 
@@ -59,7 +59,7 @@ TRAINER_FILES = ("scnerf_train.py", "nerf_train.py", "nerf_config.py", "occupanc
 
 def budget() -> tuple[str, float]:
     """``(preset, minutes)``: the defaults, or the environment's overrides."""
-    from course.provided.nerf_config import PRESETS
+    from course.engine.nerf_config import PRESETS
 
     preset = os.environ.get(PRESET_VARIABLE, "").strip() or SCNERF_PRESET
     if preset not in PRESETS:
@@ -122,7 +122,7 @@ class TrainedSCNeRF:
     def camera(self):
         """The learned ``SelfCalibratingCamera`` (the chosen implementation's), on the CPU."""
         if self._camera is None:
-            from course.provided.nerf_train import load_checkpoint
+            from course.engine.nerf_train import load_checkpoint
 
             state = load_checkpoint(self.checkpoint, "cpu")
             camera = start_camera(self.data_dir, grid_size=int(state["camera_shape"][3]))
@@ -133,7 +133,7 @@ class TrainedSCNeRF:
 
 def start_camera(data_dir: Path = SCNERF_FORWARD_DIR, grid_size: int = 10):
     """The camera every run starts from: ``transforms_train.json``'s, residuals at zero."""
-    from course.provided.blender import load_blender
+    from course.data.blender import load_blender
 
     camera_module = impl.load("scnerf.camera")
     train = load_blender(data_dir, "train")
@@ -149,12 +149,12 @@ def true_camera(data_dir: Path = SCNERF_FORWARD_DIR):
     """The true camera of the training views (``ground_truth.json``), residuals at zero."""
     import torch
 
-    from course.provided.blender import load_blender
-    from course.provided.calibration import load_ground_truth
+    from course.data.blender import load_blender
+    from course.evaluation.calibration import load_calibration_ground_truth
 
     camera_module = impl.load("scnerf.camera")
     train = load_blender(data_dir, "train")
-    truth = load_ground_truth(data_dir)
+    truth = load_calibration_ground_truth(data_dir)
     if truth is None:
         raise FileNotFoundError(f"{Path(data_dir) / 'ground_truth.json'} does not exist")
     return _frozen(
@@ -231,7 +231,7 @@ def _scored_views(data_dir: Path, count: int) -> list[str]:
 def _load_or_train(root: Path, run: str, data_dir: Path) -> TrainedSCNeRF:
     from tqdm.auto import tqdm
 
-    from course.provided import scnerf_train
+    from course.engine import scnerf_train
 
     folder = root / run
     key = cache_key(run, data_dir)

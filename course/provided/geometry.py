@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .checks import check_array
+from course.provided.checks import check_array
 
 
 def to_homogeneous(x: np.ndarray) -> np.ndarray:
@@ -153,3 +153,62 @@ def opencv_to_opengl(c2w):
     The inverse of :func:`opengl_to_opencv` (the same map: it is its own inverse).
     """
     return opengl_to_opencv(c2w)
+
+
+# The radial camera model (module 12 and the self-calibration datasets), in NumPy.
+
+
+def radial_coefficients(k) -> tuple[float, float]:
+    """``k`` as two finite floats ``(k1, k2)``; raises ``ValueError`` otherwise."""
+    values = np.asarray(k, dtype=np.float64).reshape(-1)
+    if values.shape != (2,) or not np.all(np.isfinite(values)):
+        raise ValueError(f"k must be two finite numbers (k1, k2), got {k!r}")
+    return float(values[0]), float(values[1])
+
+
+def apply_radial(n: np.ndarray, k) -> np.ndarray:
+    """The radial model: normalised image coordinates ``n`` (N, 2) -> ``n (1 + k1 r^2 +
+    k2 r^4)`` (N, 2), ``r^2 = n.n``: the pinhole coordinates of the pixel's ray."""
+    n = np.asarray(n, dtype=np.float64)
+    if n.ndim != 2 or n.shape[1] != 2:
+        raise ValueError(f"n must have shape (N, 2), got {n.shape}")
+    k1, k2 = radial_coefficients(k)
+    r2 = n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1]
+    return n * (1.0 + k1 * r2 + k2 * r2 * r2)[:, None]
+
+
+def invert_radial(n_u: np.ndarray, k, iterations: int = 50) -> np.ndarray:
+    """The inverse of :func:`apply_radial`: the ``n`` (N, 2) with ``apply_radial(n) = n_u``.
+
+    Solves ``rho (1 + k1 rho^2 + k2 rho^4) = |n_u|`` for the radius ``rho`` of ``n`` by
+    Newton's method from ``rho = |n_u|`` (for k1, k2 >= 0 the left side is increasing and
+    convex, so the iterates fall monotonically onto the root); ``n = n_u rho / |n_u|``.
+    Raises ``ValueError`` where it does not converge (a radius beyond the model's
+    monotone range, for negative coefficients).
+    """
+    n_u = np.asarray(n_u, dtype=np.float64)
+    if n_u.ndim != 2 or n_u.shape[1] != 2:
+        raise ValueError(f"n_u must have shape (N, 2), got {n_u.shape}")
+    k1, k2 = radial_coefficients(k)
+    rho_u = np.sqrt(n_u[:, 0] * n_u[:, 0] + n_u[:, 1] * n_u[:, 1])
+    rho = rho_u.copy()
+    for _ in range(iterations):
+        r2 = rho * rho
+        residual = rho * (1.0 + k1 * r2 + k2 * r2 * r2) - rho_u
+        slope = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            step = residual / slope
+        rho = rho - step
+        if not np.any(np.abs(step) > 1e-15 * (1.0 + rho)):
+            break
+    r2 = rho * rho
+    residual = np.abs(rho * (1.0 + k1 * r2 + k2 * r2 * r2) - rho_u)
+    slope = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2
+    if not np.all((residual <= 1e-12 * (1.0 + rho_u)) & (rho >= 0) & (slope > 0)):
+        raise ValueError(
+            f"invert_radial: no monotone inverse for k = ({k1}, {k2}) up to the radius "
+            f"{float(rho_u.max()):.4g}"
+        )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(rho_u > 0, rho / rho_u, 1.0)
+    return n_u * scale[:, None]

@@ -4,7 +4,7 @@ A :class:`Reconstruction` holds the registered cameras, the 3D points and, for e
 the observations that support it, plus the table of reprojection errors after every stage
 of the pipeline (:class:`StageRecord`). It is a plain data type, not an exercise: the
 pipeline (``course/sfm/pipeline.py``) builds one, the COLMAP writer
-(``course.provided.colmap_io``), the figures, the CLI and the benchmark read it.
+(``course.data.colmap_io``), the figures, the CLI and the benchmark read it.
 
 Conventions (as everywhere in the course): poses are ``(C, R)`` with ``C`` the camera
 centre in the world and ``R`` world-to-camera, ``x ~ K R (X - C)``; pixels ``[u, v]`` with
@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .geometry import project
+from course.provided.geometry import project
 
 __all__ = ["Reconstruction", "StageRecord", "error_summary"]
 

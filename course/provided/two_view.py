@@ -41,7 +41,7 @@ of std ``sqrt(2) sigma`` per coordinate, whose length passes ``r`` with probabil
 ``1 - exp(-r^2 / (4 sigma^2))``), and passes with the same 99.73% at ``r = 4.86 sigma``.
 At ``t`` itself an exact plane would keep only about 89% of its matches as homography
 inliers, close to the 0.8 that decides. At the threshold ``course sfm`` measures,
-``t = 1.96 sigma`` (``course.provided.match_noise``), F keeps 95% and the homography 92%,
+``t = 1.96 sigma`` (``course.engine.match_noise``), F keeps 95% and the homography 92%,
 so an exact plane still gives a ratio of 0.97.
 
 Everything here is deterministic and draws from no generator of the caller (OpenCV's
@@ -57,7 +57,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .checks import (
+from course.provided.checks import (
     check_array,
     check_intrinsics,
     check_positive_finite,

@@ -97,6 +97,7 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm.auto import tqdm
 
+from course.data.sfm_dataset import SfMDataset
 from course.provided.checks import (
     check_intrinsics,
     check_positive_finite,
@@ -105,7 +106,6 @@ from course.provided.checks import (
 )
 from course.provided.geometry import depth, project
 from course.provided.reconstruction import Reconstruction, StageRecord
-from course.provided.sfm_dataset import SfMDataset
 from course.provided.two_view import PairGeometry, classify_pair, degenerate_pairs_message
 
 from .bundle_adjustment import bundle_adjustment
@@ -289,7 +289,7 @@ def reconstruct(
     the result's ``stages``.
 
     Args:
-        dataset: a course dataset (``course.provided.sfm_dataset.load_sfm_dataset``).
+        dataset: a course dataset (``course.data.sfm_dataset.load_sfm_dataset``).
         ransac_threshold_px: RANSAC's Sampson-distance threshold for F, pixels.
         min_matches: image pairs with fewer matches are not used (an integer >= 0).
         min_initial_angle_deg: the initial pair's smallest median triangulation angle.

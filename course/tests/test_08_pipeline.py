@@ -6,7 +6,7 @@ the course format: which images are registered, the reprojection error against t
 noise, the poses and points against the truth after a similarity alignment, the stages
 recorded, the fields of the Reconstruction, outliers, reproducibility and bad input.
 Everything is measured with the grader's own tools (``course.provided.geometry``,
-``course.provided.alignment``), never with the student's functions.
+``course.evaluation.alignment``), never with the student's functions.
 """
 
 from __future__ import annotations
@@ -22,11 +22,11 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from course import impl
+from course.data.sfm_dataset import load_sfm_dataset, write_sfm_dataset
+from course.evaluation.alignment import pose_errors_from_centres, robust_umeyama, scene_size
 from course.grader import GradingFailure, exercise, expect_value_error, student_chain
-from course.provided.alignment import pose_errors, robust_umeyama, scene_size
 from course.provided.geometry import depth, project
 from course.provided.reconstruction import Reconstruction, StageRecord
-from course.provided.sfm_dataset import load_sfm_dataset, write_sfm_dataset
 from data_synthetic.scenes import case_rng, multi_view_scene, sampson_error_px, two_view_problem
 
 from .common import as_strings, describe, expect_refusal
@@ -332,7 +332,7 @@ def test_noise_free_scene_is_reconstructed_exactly():
     rec = reconstruct("exact")
     check_conventions(rec)
     C_true, R_true = registered_truth(c, rec)
-    errors = pose_errors(rec.C, rec.R, C_true, R_true, size=c.size)
+    errors = pose_errors_from_centres(rec.C, rec.R, C_true, R_true, size=c.size)
     if errors["rotation_deg"].max() > 1e-4 or errors["centre_fraction"].max() > 1e-5:
         raise GradingFailure(
             "noise-free matches should give the true cameras up to a similarity; after "
@@ -386,7 +386,7 @@ def test_poses_match_the_truth_after_alignment():
         rec = reconstruct("noisy", **options)
         check_conventions(rec)
         C_true, R_true = registered_truth(c, rec)
-        errors = pose_errors(rec.C, rec.R, C_true, R_true, size=c.size)
+        errors = pose_errors_from_centres(rec.C, rec.R, C_true, R_true, size=c.size)
         max_rotation_deg, max_centre = pose_bounds(c)
         rotation, centre = errors["rotation_deg"].max(), errors["centre_fraction"].max()
         if rotation > max_rotation_deg or centre > max_centre:
@@ -727,7 +727,7 @@ def _chain_problem(reconstruct_function) -> str | None:
     if problem is not None:
         return problem
     C_true, R_true = registered_truth(c, rec)
-    errors = pose_errors(rec.C, rec.R, C_true, R_true, size=c.size)
+    errors = pose_errors_from_centres(rec.C, rec.R, C_true, R_true, size=c.size)
     max_rotation_deg, max_centre = pose_bounds(c)
     rotation, centre = errors["rotation_deg"].max(), errors["centre_fraction"].max()
     if rotation > max_rotation_deg or centre > max_centre:

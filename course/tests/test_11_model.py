@@ -16,8 +16,8 @@ import pytest
 import torch
 from torch import nn
 
+from course.engine.nerf_config import PRESETS
 from course.grader import GradingFailure, exercise, expect_value_error
-from course.provided.nerf_config import PRESETS
 from data_synthetic.scenes import case_rng
 
 from .common import tensor, to_numpy

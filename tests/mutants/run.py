@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from course.impl import EXERCISE_PACKAGES
-from course.provided.grade_batch import SINGLE_THREADED
-from course.provided.submission import copy_tree, run_grader
+from course.instructor.grade_batch import SINGLE_THREADED
+from course.instructor.submission import copy_tree, run_grader
 
 from . import MUTANTS, Mutant
 

@@ -2,9 +2,9 @@
 
 Usage::
 
-    python course/provided/setup_torch.py --spec torch==2.13.0
-    python course/provided/setup_torch.py --spec torch==2.13.0 --print
-    python course/provided/setup_torch.py --spec torch==2.13.0 --pip-args="--index-url URL"
+    python tools/setup_torch.py --spec torch==2.13.0
+    python tools/setup_torch.py --spec torch==2.13.0 --print
+    python tools/setup_torch.py --spec torch==2.13.0 --pip-args="--index-url URL"
 
 Options:
 

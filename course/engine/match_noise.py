@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .features import fundamental_usac
+from course.data.features import fundamental_usac
 
 __all__ = ["MIN_SIGMA_PX", "RANSAC_SIGMAS", "REPROJECTION_SIGMAS", "match_noise", "thresholds"]
 
@@ -64,7 +64,7 @@ def match_noise(dataset, *, max_pairs: int = 10, seed: int = 0) -> dict:
     """The matches' noise per coordinate (px), measured on the ``max_pairs`` largest pairs.
 
     Args:
-        dataset: a ``course.provided.sfm_dataset.SfMDataset``.
+        dataset: a ``course.data.sfm_dataset.SfMDataset``.
 
     Returns:
         ``{"sigma_px": float or NaN when no pair has MIN_MATCHES matches, "pairs": the

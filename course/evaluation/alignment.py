@@ -16,7 +16,7 @@ the similarity ``X_true ~ s Q X + t`` that fits best.
   mean, projected onto SO(3)) and the scale and translation then come from the centres
   by least squares with ``Q`` fixed; ``method="centres"`` is plain Umeyama on the centres;
   ``method="points"`` uses corresponding 3D points that you pass.
-- :func:`pose_errors` gives, after the alignment, each camera's rotation error (the
+- :func:`pose_errors_from_centres` gives, after the alignment, each camera's rotation error (the
   angle of ``R_aligned R_true^T`` in degrees) and centre error (in the truth's units and
   as a fraction of the scene size).
 
@@ -33,14 +33,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .checks import check_array, check_same_length
-from .geometry import rotation_angle_deg
+from course.provided.checks import check_array, check_same_length
+from course.provided.geometry import rotation_angle_deg
 
 __all__ = [
     "ACCURACY_UNITS",
     "Similarity",
     "align_cameras",
-    "pose_errors",
+    "pose_errors_from_centres",
     "project_to_rotation",
     "reconstruction_accuracy",
     "robust_umeyama",
@@ -179,7 +179,7 @@ def scene_size(X_true: np.ndarray) -> float:
     return float(np.linalg.norm(X_true.max(axis=0) - X_true.min(axis=0)))
 
 
-def pose_errors(
+def pose_errors_from_centres(
     C: np.ndarray,
     R: np.ndarray,
     C_true: np.ndarray,
@@ -245,7 +245,7 @@ def reconstruction_accuracy(
 
     Args:
         reconstruction: a ``course.provided.reconstruction.Reconstruction``.
-        truth: ``data_synthetic.building.load_ground_truth(folder)``: ``image_id``, ``C``,
+        truth: ``course.data.sfm_truth.load_sfm_ground_truth(folder)``: ``image_id``, ``C``,
             ``R``, ``X`` and, for the points, ``row_point`` and ``obs_outlier``.
         dataset: the ``SfMDataset`` the truth describes (its matching files), when the
             reconstruction's ``point_row`` are its rows; None for tracks made from the
@@ -273,7 +273,7 @@ def reconstruction_accuracy(
     index = np.array([lookup[int(i)] for i in rec.image_ids], dtype=np.int64)
     size = scene_size(truth["X"])
     if rec.n_images >= 2:
-        errors = pose_errors(
+        errors = pose_errors_from_centres(
             rec.C, rec.R, truth["C"][index], truth["R"][index], size=size, method=method
         )
     else:

@@ -2,7 +2,7 @@
 
 :func:`write_transforms` turns a :class:`~course.provided.reconstruction.Reconstruction`
 into the course's *self-calibration dataset* layout (a Blender-format folder, see
-``course/provided/blender.py``), so that ``course nerf train --data OUT`` (and the
+``course/data/blender.py``), so that ``course nerf train --data OUT`` (and the
 self-calibrating trainer) run on an SfM result directly. It writes into ``out``:
 
 ``transforms_train.json``, ``transforms_test.json``
@@ -67,9 +67,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import depth, opencv_to_opengl
-from .reconstruction import Reconstruction
-from .sfm_dataset import write_file
+from course.data.sfm_dataset import write_file
+from course.provided.geometry import depth, opencv_to_opengl
+from course.provided.reconstruction import Reconstruction
 
 __all__ = ["camera_to_world_opengl", "near_far", "split_images", "write_transforms"]
 
@@ -189,12 +189,12 @@ def write_transforms(
 
     Args:
         reconstruction: the SfM result (its cameras, ``K`` and points are exported).
-        dataset: the :class:`~course.provided.sfm_dataset.SfMDataset` it was built from;
+        dataset: the :class:`~course.data.sfm_dataset.SfMDataset` it was built from;
             ``dataset.image_files`` locates the images.
         out: the output folder (it exists); nothing outside it is written.
         ground_truth: the path of the dataset's ``ground_truth.json`` (the course's
-            building format, ``data_synthetic.building.load_ground_truth``), or None.
-        truth: that file as ``load_ground_truth`` returned it, when the caller has read
+            building format, ``course.data.sfm_truth.load_sfm_ground_truth``), or None.
+        truth: that file as ``load_sfm_ground_truth`` returned it, when the caller has read
             it already (it is then not read again).
         final_out: the folder the files will be read from, when ``out`` is a staging
             folder that is moved there afterwards (``course sfm`` writes into one):
@@ -285,9 +285,9 @@ def write_transforms(
 
     if ground_truth is not None:
         if truth is None:
-            from data_synthetic.building import load_ground_truth
+            from course.data.sfm_truth import load_sfm_ground_truth
 
-            truth = load_ground_truth(Path(ground_truth).parent)
+            truth = load_sfm_ground_truth(Path(ground_truth).parent)
         _write_ground_truth(truth, out, with_image, split_of, paths)
         info["files"].append(GROUND_TRUTH)
     return info

@@ -4,7 +4,7 @@ Gradescope.
 Every entry of ``SUBMISSIONS/`` is one student's submission, named after the student: a
 folder, or a ``.zip`` (unpacked into a temporary folder). Each is graded in isolation, as
 Gradescope's ``run_autograder`` grades it (one implementation for both:
-:mod:`course.provided.submission`): a fresh temporary copy of the course's tree, with
+:mod:`course.instructor.submission`): a fresh temporary copy of the course's tree, with
 ``solutions/`` so the reference stands in for an earlier file, receives only that
 submission's exercise files, and ``pytest course/`` runs on it in a process of its own,
 ``jobs`` of them at a time, each stopped after ``timeout_s``.
@@ -26,8 +26,8 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .. import impl
-from .submission import failure_reason, grade_submission
+from course import impl
+from course.instructor.submission import failure_reason, grade_submission
 
 MAX_DEFAULT_JOBS = 8
 DEFAULT_TIMEOUT_S = 600.0

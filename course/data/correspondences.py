@@ -14,7 +14,7 @@ see the same point. They are found once, before training, and cached:
    is under ``min_side`` pixels are upsampled (bicubic) by the integer factor that brings
    it there first, and a lower contrast threshold (``contrast_threshold``) keeps the
    faint corners of small, smooth images. Keypoints come back in the original image.
-3. **Ratio test and mutual nearest neighbours** (``course.provided.features``), then a
+3. **Ratio test and mutual nearest neighbours** (``course.data.features``), then a
    **RANSAC fundamental matrix** (OpenCV, ``ransac_px`` on the original pixels) per pair
    removes the matches that no rigid geometry explains. Radial distortion bends epipolar
    lines a little, so the threshold is a few pixels, not a fraction of one; the trainer's
@@ -43,7 +43,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .features import detect_sift, match_descriptors
+from course.data.features import detect_sift, match_descriptors
 
 DEFAULTS = {
     "max_angle_deg": 45.0,

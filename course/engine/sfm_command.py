@@ -15,7 +15,7 @@ matched first into ``OUT/matching/``), and writes
   16, ... in image order) is a test view, or the middle one with fewer than 8; and, when
   ``DATA_DIR`` has ``ground_truth.json``, ``OUT/ground_truth.json`` with the true camera
   and poses of the same frames. Without images (matching files alone) they are not
-  written, and the report and the summary say why. ``course.provided.nerf_export``
+  written, and the report and the summary say why. ``course.data.nerf_export``
   documents the rules (near and far included);
 - ``OUT/report.json``: the reprojection error after every stage, the final one, the
   seconds of every step, when ``DATA_DIR`` has ``ground_truth.json`` the accuracy, and
@@ -31,7 +31,7 @@ files leads, naming both paths. An empty ``OUT`` is refused too (it would mean t
 folder).
 
 Before reconstructing, it checks what would otherwise fail late or silently, each a
-one-line error naming the file: the dataset itself (``course.provided.sfm_dataset``:
+one-line error naming the file: the dataset itself (``course.data.sfm_dataset``:
 ``K``, ids, pixels, ...), that its images can be read and are all of one size (the
 dataset has one ``K`` and the model one camera), and, when there is a
 ``ground_truth.json``, that it reads and still describes the matching files (the same
@@ -67,22 +67,21 @@ from pathlib import Path
 
 import numpy as np
 
-from data_synthetic.building import load_ground_truth
-
-from .. import impl
-from .alignment import reconstruction_accuracy
-from .colmap_io import write_colmap_text, write_ply
-from .features import CONTRAST_THRESHOLD, find_images, match_images
-from .match_noise import match_noise, thresholds
-from .nerf_export import write_transforms
-from .reconstruction import Reconstruction
-from .sfm_dataset import (
+from course import impl
+from course.data.colmap_io import write_colmap_text, write_ply
+from course.data.features import CONTRAST_THRESHOLD, find_images, match_images
+from course.data.nerf_export import write_transforms
+from course.data.sfm_dataset import (
     DatasetFormatError,
     load_sfm_dataset,
     read_image,
     read_image_size,
     write_file,
 )
+from course.data.sfm_truth import load_sfm_ground_truth
+from course.engine.match_noise import match_noise, thresholds
+from course.evaluation.alignment import reconstruction_accuracy
+from course.provided.reconstruction import Reconstruction
 
 # What the command writes into OUT: the entries it replaces (and removes when a run does
 # not produce them). Everything else in OUT is left alone.
@@ -104,12 +103,12 @@ class SfMOptions:
 
     Attributes:
         ransac_threshold_px: RANSAC's Sampson threshold for F; None: 3 times the matches'
-            noise, measured on the data (``course.provided.match_noise``).
+            noise, measured on the data (``course.engine.match_noise``).
         reprojection_threshold_px: PnP RANSAC's threshold and the largest reprojection
             error an observation keeps; None: 4 times the measured noise.
         min_angle_deg: points whose widest triangulation angle is smaller are dropped.
         ratio, max_features, contrast_threshold: the matching of ``--from-images``
-            (``course.provided.features``): Lowe's ratio, the most keypoints an image
+            (``course.data.features``): Lowe's ratio, the most keypoints an image
             keeps (0: all), SIFT's contrast threshold.
     """
 
@@ -138,7 +137,7 @@ def pipeline_thresholds(dataset, options: SfMOptions, seed: int = 0) -> dict:
     """The thresholds the pipeline gets, and where they came from (``report["thresholds"]``).
 
     A threshold the options leave at None follows from the matches' noise, measured on the
-    dataset's largest pairs (``course.provided.match_noise``); when it cannot be measured
+    dataset's largest pairs (``course.engine.match_noise``); when it cannot be measured
     (no pair with 30 matches) the pipeline's own defaults stay, and the pipeline will say
     what is missing.
     """
@@ -413,7 +412,7 @@ def _reconstruct(
         images = find_images(data)
         image_size = _one_image_size(data, images)
         if truth_file.is_file():
-            truth = load_ground_truth(data)
+            truth = load_sfm_ground_truth(data)
             _check_truth_cameras(truth, truth_file, sorted(images))
         for path in images.values():  # a corrupt file fails here, by name
             read_image(path)
@@ -434,7 +433,7 @@ def _reconstruct(
         present = {i: p for i, p in enumerate(dataset.image_files, start=1) if p is not None}
         image_size = _one_image_size(data, present)
         if truth_file.is_file():
-            truth = load_ground_truth(data)
+            truth = load_sfm_ground_truth(data)
             _check_truth_rows(truth, truth_file, dataset)
             _check_truth_cameras(truth, truth_file, np.unique(dataset.obs_image).tolist())
         out.mkdir(parents=True, exist_ok=True)

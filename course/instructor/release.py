@@ -26,15 +26,15 @@ import re
 import shutil
 from pathlib import Path
 
-from .. import impl
-from .submission import run_grader
+from course import impl
+from course.instructor.submission import run_grader
 
 # Modules of course/ for instructors only: building the release and the autograders.
 INSTRUCTOR_ONLY = (
-    "course/provided/release.py",
-    "course/provided/gradescope.py",
-    "course/provided/grade_batch.py",
-    "course/provided/submission.py",
+    "course/instructor/release.py",
+    "course/instructor/gradescope.py",
+    "course/instructor/grade_batch.py",
+    "course/instructor/submission.py",
 )
 COPIED = ("course", "data_synthetic")  # as they are, minus INSTRUCTOR_ONLY
 IGNORED = ("__pycache__", "*.pyc", ".ipynb_checkpoints", "*.egg-info")
@@ -60,7 +60,7 @@ MAKEFILE = """\
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-# course/provided/setup_torch.py picks the torch build: with no GPU, a CPU build instead of
+# tools/setup_torch.py picks the torch build: with no GPU, a CPU build instead of
 # the multi-GB CUDA one. TORCH_PIP_ARGS, when given, is passed to pip as it is.
 TORCH_SPEC ?= {torch}
 TORCH_PIP_ARGS ?=
@@ -70,7 +70,7 @@ TORCH_PIP_ARGS ?=
 $(BIN)/.installed: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python course/provided/setup_torch.py --quiet --spec "$(TORCH_SPEC)" \\
+	$(BIN)/python tools/setup_torch.py --quiet --spec "$(TORCH_SPEC)" \\
 		$(if $(TORCH_PIP_ARGS),--pip-args="$(TORCH_PIP_ARGS)")
 	$(BIN)/python -m pip install --quiet -e .
 	touch $@
@@ -286,7 +286,7 @@ def _check_out(out: Path, root: Path, force: bool) -> None:
     if resolved == root or resolved in root.parents:
         raise ReleaseError(f"{out} holds the course's own tree")
     inside = resolved.relative_to(root).parts[0] if root in resolved.parents else None
-    if inside in ("course", "solutions", "notebooks", "data_synthetic", "tests", "bench"):
+    if inside in ("course", "solutions", "notebooks", "data_synthetic", "tests", "bench", "tools"):
         raise ReleaseError(f"{out} is inside the course's own {inside}/")
     if out.exists() and not out.is_dir():
         raise ReleaseError(f"{out} exists and is not a folder")

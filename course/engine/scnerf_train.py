@@ -12,7 +12,7 @@ plus the projected ray distance on correspondences and the curriculum (module 13
    length = the image width (a 53 degree field of view), principal point at the centre,
    no distortion, and every camera at the origin with the identity rotation (meant, as
    in the paper, for forward-facing captures).
-2. **Correspondences** (``course.provided.correspondences``): SIFT on the training
+2. **Correspondences** (``course.data.correspondences``): SIFT on the training
    images, pairs by viewing angle, ratio test, RANSAC; cached in
    ``OUT/correspondences.npz``.
 3. **Each step**: a batch of random pixels of random training images, their rays by
@@ -35,7 +35,7 @@ plus the projected ray distance on correspondences and the curriculum (module 13
    truth when known, else the initial transforms) by a similarity; the held-out views'
    reference poses are carried into the learned frame by its inverse and rendered with
    the learned intrinsics, distortion and offsets. With ground truth, the camera's
-   errors (``course.provided.calibration``) are recorded during training and at the end.
+   errors (``course.evaluation.calibration``) are recorded during training and at the end.
 
 Writes ``OUT/checkpoint.pt`` (resumable with ``--resume``), ``OUT/metrics.json``,
 ``OUT/camera.json`` (the learned ``fl_x, fl_y, cx, cy`` in the dataset's pixel frame,
@@ -55,23 +55,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .. import impl
-from .blender import load_blender
-from .calibration import (
-    align_poses,
-    camera_errors,
-    image_pixels,
-    load_ground_truth,
-    map_poses,
-    pixel_ray_error,
-    pose_errors,
-    true_directions,
-)
-from .correspondences import DEFAULTS as MATCH_DEFAULTS
-from .correspondences import load_or_find
-from .metrics import image_psnr, psnr, ssim
-from .nerf_config import PRESETS
-from .nerf_train import (
+from course import impl
+from course.data.blender import load_blender
+from course.data.correspondences import DEFAULTS as MATCH_DEFAULTS
+from course.data.correspondences import load_or_find
+from course.engine.nerf_config import PRESETS
+from course.engine.nerf_train import (
     TrainingError,
     Views,
     _all_finite,
@@ -87,7 +76,18 @@ from .nerf_train import (
     scene_cube,
     write_renders,
 )
-from .occupancy import OccupancyGrid
+from course.engine.occupancy import OccupancyGrid
+from course.evaluation.calibration import (
+    align_poses,
+    camera_errors,
+    image_pixels,
+    load_calibration_ground_truth,
+    map_poses,
+    pixel_ray_error,
+    pose_errors_from_c2w,
+    true_directions,
+)
+from course.provided.metrics import image_psnr, psnr, ssim
 
 CHECKPOINT = "checkpoint.pt"
 STAGE_CHOICES = ("camera", "distortion", "prd")
@@ -255,7 +255,7 @@ def learned_state(camera) -> dict:
 
 
 def calibration_report(camera, truth, train_true_c2w, height, width, stride=4) -> dict:
-    """The camera's errors against the truth (see ``course.provided.calibration``)."""
+    """The camera's errors against the truth (see ``course.evaluation.calibration``)."""
     state = learned_state(camera)
     pixels = image_pixels(height, width, stride)
     ray_px, _ = pixel_ray_error(
@@ -266,7 +266,7 @@ def calibration_report(camera, truth, train_true_c2w, height, width, stride=4) -
     return {
         "pixel_ray_error_px": ray_px,
         **camera_errors(state["K"], state["k"], truth.K, truth.distortion),
-        **pose_errors(state["c2w"], train_true_c2w),
+        **pose_errors_from_c2w(state["c2w"], train_true_c2w),
     }
 
 
@@ -367,7 +367,7 @@ def train(options: SCTrainOptions) -> dict:
     train_data = load_blender(data_dir, "train")
     test_data = load_blender(data_dir, "test")
     height, width, n_train = train_data.height, train_data.width, len(train_data)
-    truth = load_ground_truth(data_dir)
+    truth = load_calibration_ground_truth(data_dir)
     if options.init == "self":
         K0, k0, c2w0 = self_start(height, width, n_train)
     else:

@@ -9,9 +9,9 @@ The zip holds
 
 * ``setup.sh``: installs python3, pip and venv with apt when they are missing, creates the
   virtual environment ``/autograder/venv``, installs torch there with
-  ``course/provided/setup_torch.py --spec`` (a CPU build: Gradescope has no GPU), then the
+  ``tools/setup_torch.py --spec`` (a CPU build: Gradescope has no GPU), then the
   package itself (``pip install /autograder/source``);
-* ``run_autograder``: ``python -m course.provided.submission`` from the source tree, which
+* ``run_autograder``: ``python -m course.instructor.submission`` from the source tree, which
   finds the student's exercise files in the submission (the repository layout
   ``course/sfm/ransac.py`` or the bare files, at the top or anywhere below), copies only
   those into a fresh copy of the source tree (never a student's tests or grader), runs
@@ -40,9 +40,9 @@ import secrets
 import zipfile
 from pathlib import Path
 
-from .. import impl
-from .release import torch_spec
-from .submission import TREE, run_grader
+from course import impl
+from course.instructor.release import torch_spec
+from course.instructor.submission import TREE, run_grader
 
 DRAWS = 5  # seeds tried before giving up on drawing one the reference passes
 
@@ -60,7 +60,7 @@ python3 -m venv "$ROOT/venv"
 "$ROOT/venv/bin/python" -m pip install --quiet --upgrade pip
 # torch first, pinned, as the course's Makefile does (a CPU build: there is no GPU). Where
 # the pinned version has no wheel for this image's Python, the range the package declares.
-SETUP_TORCH="$SOURCE/course/provided/setup_torch.py"
+SETUP_TORCH="$SOURCE/tools/setup_torch.py"
 "$ROOT/venv/bin/python" "$SETUP_TORCH" --quiet --spec "{torch}" \
     || "$ROOT/venv/bin/python" "$SETUP_TORCH" --quiet --spec "{torch_range}"
 "$ROOT/venv/bin/python" -m pip install --quiet "$SOURCE"
@@ -93,7 +93,7 @@ if [ -z "$PYTHON" ]; then
 fi
 mkdir -p "$ROOT/results"
 cd "$SOURCE" || exit 1
-"$PYTHON" -m course.provided.submission --source "$SOURCE" --submission "$ROOT/submission" \\
+"$PYTHON" -m course.instructor.submission --source "$SOURCE" --submission "$ROOT/submission" \\
     --results "$RESULTS" --case-seed "$COURSE_CASE_SEED"
 if [ ! -s "$RESULTS" ]; then
     # The grader did not even start: still a valid results.json, saying so.
@@ -106,7 +106,7 @@ README = """\
 # Autograder of the course "Structure from Motion and NeRF, by hand"
 
 Built by `course gradescope`. `setup.sh` builds the image, `run_autograder` grades one
-submission (see the docstring of `course/provided/gradescope.py` in the course's tree).
+submission (see the docstring of `course/instructor/gradescope.py` in the course's tree).
 """
 
 

@@ -14,7 +14,7 @@ fails (a crash of pytest, the time limit), it has score 0 and says why.
 
 Usage (what ``run_autograder`` runs)::
 
-    python -m course.provided.submission --source SRC --submission DIR --results PATH \\
+    python -m course.instructor.submission --source SRC --submission DIR --results PATH \\
         [--case-seed N] [--timeout S]
 """
 
@@ -31,10 +31,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..impl import EXERCISE_PACKAGES  # the packages whose files a submission replaces
+from course.impl import EXERCISE_PACKAGES  # the packages whose files a submission replaces
 
 # What a grading tree holds, copied from the source tree.
-TREE = ("course", "solutions", "data_synthetic", "pyproject.toml", "README.md")
+TREE = ("course", "solutions", "data_synthetic", "tools", "pyproject.toml", "README.md")
 DEFAULT_TIMEOUT_S = 540.0  # under Gradescope's default limit of 10 minutes
 _SKIP_DIRS = {"__pycache__", "__MACOSX", ".git", ".ipynb_checkpoints", ".venv", "venv"}
 
@@ -291,7 +291,7 @@ def write_results(results: dict, path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m course.provided.submission",
+        prog="python -m course.instructor.submission",
         description="Grade one submission in a fresh copy of the source tree and write "
         "Gradescope's results.json (score 0 with the reason when grading fails).",
     )

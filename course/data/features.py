@@ -50,7 +50,12 @@ import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
-from .sfm_dataset import DatasetFormatError, _find_images, load_calibration, write_sfm_dataset
+from course.data.sfm_dataset import (
+    DatasetFormatError,
+    _find_images,
+    load_calibration,
+    write_sfm_dataset,
+)
 
 __all__ = [
     "CONTRAST_THRESHOLD",
@@ -280,7 +285,7 @@ def match_images(
         DatasetFormatError: no images, a gap in their numbering, a missing calibration,
         an image that cannot be read (the file named).
     """
-    from .sfm_dataset import read_image
+    from course.data.sfm_dataset import read_image
 
     folder, out = Path(folder), Path(out)
     if not folder.is_dir():

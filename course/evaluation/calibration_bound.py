@@ -13,10 +13,10 @@ Cameras that only translate in a plane (forward-facing) can trade focal length f
 at almost no cost, so the valley is flat and the focal length is not observable; cameras
 that turn around an object cannot, and the valley is sharp.
 
-The camera model is module 12's (``course.provided.calibration.true_directions``): the
+The camera model is module 12's (``course.evaluation.calibration.true_directions``): the
 pixel ``(u, v)`` (centres at i + 0.5) sees the camera-frame ray ``(n_u.x, -n_u.y, -1)``
 with ``n_u = n (1 + k1 r^2 + k2 r^4)``. Projection inverts the radial factor by Newton's
-method (``data_synthetic.building.invert_radial``, which renders the datasets).
+method (``course.provided.geometry.invert_radial``, which renders the datasets).
 
 Public API
 ----------
@@ -37,15 +37,14 @@ from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 from scipy.spatial.transform import Rotation
 
-from data_synthetic.building import invert_radial
-
-from .calibration import (
+from course.evaluation.calibration import (
     camera_errors,
     image_pixels,
     pixel_ray_error,
-    pose_errors,
+    pose_errors_from_c2w,
     true_directions,
 )
+from course.provided.geometry import invert_radial
 
 
 def project(K, k, c2w, X) -> np.ndarray:
@@ -151,7 +150,7 @@ def bundle_bound(problem, start, noise_px: float, seed: int = 0) -> dict:
     return {
         "pixel_ray_error_px": ray_px,
         **camera_errors(K, k, problem["K"], problem["k"]),
-        **pose_errors(c2w, problem["c2w"]),
+        **pose_errors_from_c2w(c2w, problem["c2w"]),
         "reprojection_rms_px": rms,
         "noise_px": noise_px,
         "observations": int(problem["visible"].sum()),

@@ -24,11 +24,11 @@ Public API
 ----------
 ``GroundTruth`` (dataclass): ``K`` (3, 3), ``distortion`` (2,), ``height``, ``width``,
     ``c2w`` {``frame_key``: (4, 4)}; ``poses(file_paths)``.
-``load_ground_truth(folder) -> GroundTruth | None``
+``load_calibration_ground_truth(folder) -> GroundTruth | None``
 ``true_directions(K, k, pixels) -> (M, 3)`` camera-frame rays of the true camera.
 ``pixel_ray_error(directions, true_directions, focal) -> (median px, per-pixel px)``
 ``align_poses(c2w_learned, c2w_reference) -> Similarity`` (learned -> reference)
-``pose_errors(c2w_learned, c2w_reference) -> dict``
+``pose_errors_from_c2w(c2w_learned, c2w_reference) -> dict``
 ``camera_errors(K, k, K_true, k_true) -> dict``
 """
 
@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .alignment import Similarity, project_to_rotation
+from course.evaluation.alignment import Similarity, project_to_rotation
 
 GROUND_TRUTH = "ground_truth.json"
 
@@ -78,7 +78,7 @@ def frame_key(file_path) -> str:
     return "/".join(part for part in parts[-2:] if part != ".")
 
 
-def load_ground_truth(folder) -> GroundTruth | None:
+def load_calibration_ground_truth(folder) -> GroundTruth | None:
     """``folder / ground_truth.json`` in the self-calibration layout, or None if absent."""
     path = Path(folder) / GROUND_TRUTH
     if not path.is_file():
@@ -111,7 +111,7 @@ def true_directions(K: np.ndarray, k, pixels: np.ndarray) -> np.ndarray:
 
     The model of module 12: ``n = K^-1 (u, v)``, ``n_u = n (1 + k1 r^2 + k2 r^4)``.
     """
-    from data_synthetic.building import apply_radial  # the model the datasets are made with
+    from course.provided.geometry import apply_radial  # the model the datasets are made with
 
     pixels = np.asarray(pixels, dtype=np.float64)
     y = (pixels[:, 1] - K[1, 2]) / K[1, 1]
@@ -176,7 +176,7 @@ def map_poses(similarity: Similarity, c2w) -> np.ndarray:
     return out
 
 
-def pose_errors(c2w_learned, c2w_reference) -> dict:
+def pose_errors_from_c2w(c2w_learned, c2w_reference) -> dict:
     """Rotation (degrees) and centre errors after aligning learned onto reference poses.
 
     Centre errors are relative to the spread of the reference centres (their RMS distance

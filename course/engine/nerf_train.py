@@ -33,10 +33,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .. import impl
-from .metrics import image_psnr, psnr, ssim
-from .nerf_config import PRESETS, Preset
-from .occupancy import OccupancyGrid, SkipEmpty
+from course import impl
+from course.engine.nerf_config import PRESETS, Preset
+from course.engine.occupancy import OccupancyGrid, SkipEmpty
+from course.provided.metrics import image_psnr, psnr, ssim
 
 CHECKPOINT = "checkpoint.pt"
 CHECKPOINT_KEYS = ("preset", "coarse", "fine", "optimizer", "grid", "step", "seconds", "curve")
@@ -108,7 +108,7 @@ def views_rays(rays_module, K, c2w, height, width, device):
 
 def load_views(data_dir, split: str, device, downscale: int = 1) -> Views:
     """The ``split`` of a Blender-format folder, with its rays from ``get_rays``."""
-    from .blender import load_blender
+    from course.data.blender import load_blender
 
     data = load_blender(data_dir, split, downscale=downscale, white_background=True)
     rays = impl.load("nerf.rays")
