@@ -3,6 +3,7 @@
     python bench/bench_nerf.py [--minutes 5] [--long 15] [--ablation-minutes 2]
                                [--only ROW ...] [--out DIR]
     python bench/bench_nerf.py --profile [--steps 30]
+    python bench/bench_nerf.py --busy [--busy-minutes 0.5] [--repeats 3]
 
 Data: the bundled 100 x 100 Blender-format scene (``data_synthetic/nerf_scene``: 100
 train, 20 test views, white background), the reference implementation. Each row trains in
@@ -36,6 +37,14 @@ training, so that the occupancy grid has found the empty space) between sampling
 included), volume rendering, the backward pass and the optimizer, as the median over
 ``--steps`` steps of the same code path as ``train_step``.
 
+``--busy`` measures the trainer's steps per second on a machine that is not idle: ``course
+nerf train --preset cpu`` for ``--busy-minutes`` of training, idle and with one busy loop
+per core (``python -c "while True: pass"``), with torch's OpenMP threads waiting passively
+(the course's policy, ``course/provided/threads.py``) and with libgomp's default (spin,
+then sleep; torch imported before ``course``), each the median of ``--repeats`` runs in
+fresh processes. Target: busy at least 0.35 times idle (the fair share of 2 cores shared
+with 2 other processes is 0.5), and idle no slower than with the default.
+
 Targets (from the issue): ``ours cpu`` at least 26 dB within 5 minutes and 30 dB within
 15 on a 2-core CPU, beating ``port`` and ``small``; without the encoding clearly worse.
 """
@@ -44,6 +53,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -218,6 +228,50 @@ def profile(steps: int, warm_up: int = 300) -> None:
     print(f"| whole step | {1000 * total:.1f} | 100% |")
 
 
+def _steps_per_second(policy: str, minutes: float, out: Path) -> float:
+    """``course nerf train --preset cpu`` in a new process; its training steps per second."""
+    from data_synthetic import NERF_SCENE_DIR
+
+    arguments = ["nerf", "train", "--data", str(NERF_SCENE_DIR), "--out", str(out), "--preset",
+                 "cpu", "--max-minutes", str(minutes), "--seed", "0", "--solutions"]  # fmt: skip
+    # libgomp reads its wait policy when torch loads it: torch imported first keeps the default.
+    first = "import torch; " if policy == "default" else ""
+    code = f"{first}import sys; from course.cli import main; sys.exit(main({arguments!r}))"
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, env=env)
+    metrics = json.loads((out / "metrics.json").read_text())
+    return metrics["iterations"] / metrics["seconds"]
+
+
+def busy(minutes: float, repeats: int, base: Path) -> None:
+    """Print steps/s idle and busy, per thread policy (see the module docstring)."""
+    import statistics
+
+    rates: dict[tuple[str, str], float] = {}
+    for load in ("idle", "busy"):
+        burners = []
+        if load == "busy":
+            burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                       for _ in range(os.cpu_count() or 2)]  # fmt: skip
+        try:
+            for policy in ("passive", "default"):
+                runs = []
+                for repeat in range(repeats):
+                    print(f"{load} {policy} {repeat + 1}/{repeats} ...", file=sys.stderr)
+                    runs.append(_steps_per_second(policy, minutes, base / f"{load}_{policy}"))
+                rates[load, policy] = statistics.median(runs)
+        finally:
+            for burner in burners:
+                burner.kill()
+    print(f"steps/s of course nerf train --preset cpu, median of {repeats} runs of "
+          f"{minutes:g} min, {os.cpu_count()} cores; busy: a busy loop per core")  # fmt: skip
+    print("| OpenMP threads wait | idle steps/s | busy steps/s | busy / idle |")
+    print("|---|---|---|---|")
+    for policy, label in (("passive", "passively (the course)"), ("default", "by spinning")):
+        idle, loaded = rates["idle", policy], rates["busy", policy]
+        print(f"| {label} | {idle:.2f} | {loaded:.2f} | {loaded / idle:.2f} |")
+
+
 def at(curve: list[dict], seconds: float) -> float | None:
     """The curve's PSNR at the last point no later than ``seconds`` (None if it ended before)."""
     if not curve or curve[-1]["seconds"] < seconds - 5:
@@ -239,11 +293,17 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="keep the runs here")
     parser.add_argument("--profile", action="store_true", help="time the parts of a step")
     parser.add_argument("--steps", type=int, default=30, help="steps timed by --profile")
+    parser.add_argument("--busy", action="store_true", help="steps/s idle and on busy cores")
+    parser.add_argument("--busy-minutes", type=float, default=0.5, help="budget of --busy runs")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per --busy row")
     parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: run one row, print JSON
     args = parser.parse_args()
 
     if args.profile:
         profile(args.steps)
+        return
+    if args.busy:
+        busy(args.busy_minutes, args.repeats, args.out or Path(tempfile.mkdtemp(prefix="busy_")))
         return
     if args.one:
         metrics = run_one(args.one, args.minutes, args.out, args.seed)

@@ -4,13 +4,15 @@ Usage::
 
     python bench/bench_scnerf.py                    # everything, 5 minutes a run
     python bench/bench_scnerf.py --minutes 10 --only ablation
-    python bench/bench_scnerf.py --minutes 3 --ablation-minutes 15  # as in bench/results
+    python bench/bench_scnerf.py --only ablation --ablation-minutes 15  # bench/results' budgets
+    python bench/bench_scnerf.py --only object,unseen,bound,chain --minutes 8
+    python bench/bench_scnerf.py --only self --ablation-minutes 5
     python bench/bench_scnerf.py --only object,unseen,bound
 
 ``--only`` runs some parts and keeps the others' tables from the last ``scnerf.json`` in
 ``--out`` (each part's heading says its budget).
 
-Every run is ``course scnerf train`` with the reference (``course/provided/scnerf_train``)
+Every run is ``course scnerf train`` with the reference (``course/engine/scnerf_train.py``)
 on this machine's CPU, for the same time budget, each in its own process one after the
 other, so rows compare at equal cost. Tables (Markdown) are printed and saved to
 ``--out`` (``bench/results/scnerf.md`` and ``.json``):

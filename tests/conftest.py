@@ -12,14 +12,14 @@ import pytest
 
 from .helpers import ROOT
 
-# `course figures` trains a NeRF for minutes (modules 10 and 11); the project's tests that
-# run it end to end check what it writes, so they train the tiny preset for seconds. Tests
-# of the budget itself set these variables themselves.
+# `course figures` trains a NeRF for thousands of steps (modules 10 and 11); the project's
+# tests that run it end to end check what it writes, so they train the tiny preset for a
+# few steps. Tests of the budget itself set these variables themselves.
 os.environ.setdefault("COURSE_NERF_PRESET", "tiny")
-os.environ.setdefault("COURSE_NERF_MINUTES", "0.05")
-# The same for the self-calibrating NeRF of modules 12 and 13 (two runs).
+os.environ.setdefault("COURSE_NERF_STEPS", "20")
+# The same for the self-calibrating NeRF of modules 12 and 13 (two runs, the same steps).
 os.environ.setdefault("COURSE_SCNERF_PRESET", "tiny")
-os.environ.setdefault("COURSE_SCNERF_MINUTES", "0.05")
+os.environ.setdefault("COURSE_SCNERF_STEPS", "15")
 
 
 @pytest.fixture

@@ -149,6 +149,12 @@ def test_the_zip_has_gradescopes_layout_and_the_reference(bundle):
     assert not [n for n in names if "__pycache__" in n]
     with zipfile.ZipFile(bundle) as archive:
         setup = archive.read("setup.sh").decode()
+        scripts = {name: archive.read(name).decode() for name in ("setup.sh", "run_autograder")}
+    # The two scripts, filled in from course/instructor/templates/, are valid bash.
+    for name, script in scripts.items():
+        done = subprocess.run(["bash", "-n"], input=script, capture_output=True, text=True)
+        assert done.returncode == 0, (name, done.stderr)
+        assert "{torch" not in script and "{case_seed}" not in script, name
     spec = re.search(r"^TORCH_SPEC \?= (\S+)", (ROOT / "Makefile").read_text(), re.M).group(1)
     assert f'"$SETUP_TORCH" --quiet --spec "{spec}"' in setup
     assert '--spec "torch>=2.1,<3"' in setup  # the range of pyproject.toml, if the pin fails

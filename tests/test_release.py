@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from course import impl
+from course.instructor.release import STUDENT_DOCS
 
 from .helpers import ROOT
 
@@ -146,16 +147,24 @@ def test_the_release_holds_no_solution_text(release):
 def test_the_release_has_the_student_files_only(release):
     names = {path.name for path in release.iterdir()}
     assert names == {
-        "course", "notebooks", "data_synthetic", "pyproject.toml", "Makefile", "README.md",
-        ".gitignore",
+        "course", "notebooks", "data_synthetic", "docs", "pyproject.toml", "Makefile",
+        "README.md", ".gitignore",
     }  # fmt: skip
     assert not list(release.rglob("solutions*")) and not list(release.rglob("__pycache__"))
     for name in ("release", "gradescope", "grade_batch", "submission"):
         assert not (release / "course" / "provided" / f"{name}.py").exists(), name
+        assert not (release / "course" / "instructor" / f"{name}.py").exists(), name
+    assert not (release / "course" / "instructor" / "templates").exists()
+    # The pages a student needs, as they are in the course's docs/, and no other.
+    docs = sorted(str(p.relative_to(release)) for p in (release / "docs").iterdir())
+    assert docs == sorted(STUDENT_DOCS), docs
+    for page in STUDENT_DOCS:
+        assert (release / page).read_text() == (ROOT / page).read_text(), page
     stubs = sorted(p.name for p in (release / "course" / "sfm").glob("*.py"))
     assert stubs == sorted(p.name for p in (ROOT / "course" / "sfm").glob("*.py"))
     pyproject = (release / "pyproject.toml").read_text()
     assert "solutions" not in pyproject and 'include = ["course*", "data_synthetic*"]' in pyproject
+    assert "instructor" not in pyproject
     for notebook in sorted((release / "notebooks").glob("*.ipynb")):
         cells = json.loads(notebook.read_text())["cells"]
         code = [cell for cell in cells if cell["cell_type"] == "code"]
@@ -176,6 +185,14 @@ def test_the_makefile_and_readme_are_the_students(release):
     readme = (release / "README.md").read_text()
     for words in ("make setup", "pytest course/", "jupyter lab notebooks/", "| Module 1: "):
         assert words in readme, words
+    # Every module, the self-calibrating camera's included, and its trainer.
+    for number in sorted(set(impl.SYLLABUS.values())):
+        assert f"| Module {number}: " in readme, number
+    for name in impl.SYLLABUS:
+        assert f"`course/{name.replace('.', '/')}.py`" in readme, name
+    for words in ("modules 12 and 13", "course scnerf train", "docs/conventions.md"):
+        assert words in readme, words
+    assert "{" not in readme.replace("transforms_{train,test}.json", "")  # all filled in
     assert re.search(r"^\| total \| \d+ \| \d+ \|$", readme, re.MULTILINE)
     for words in ("solutions", "instructor", "gradescope", "COURSE_IMPL", "make_stubs"):
         assert words not in readme.lower(), words

@@ -70,7 +70,7 @@ def small(tmp_path_factory):
 
 
 def formula_ray(K, k, c2w, u, v):
-    """The spec's ray, written out once more: origin and direction (camera z = -1)."""
+    """The documented ray (docs/formats.md) once more: origin and direction (camera z = -1)."""
     n = np.array([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1]])
     r2 = n @ n
     n_u = n * (1 + k[0] * r2 + k[1] * r2 * r2)
@@ -100,8 +100,8 @@ def test_true_camera_is_as_documented():
 
 
 @pytest.mark.parametrize("name", BUNDLED)
-def test_distortion_is_the_spec_model(name):
-    """Cast the spec's ray, hit the scene, project the hit: the pixel comes back."""
+def test_distortion_is_the_documented_model(name):
+    """Cast the documented ray, hit the scene, project the hit: the pixel comes back."""
     folder = BUNDLED[name]
     camera = true_camera(folder)
     scene = load_scene(folder)

@@ -273,7 +273,7 @@ def test_fix_aspect_ratio_holds_fy_over_fx(dataset, tmp_path):
             assert ratio != pytest.approx(start_ratio, rel=1e-6)
 
 
-def test_cli_passes_fix_aspect_ratio(monkeypatch, tmp_path):
+def test_cli_passes_fix_aspect_ratio(dataset, monkeypatch, tmp_path):
     seen = {}
 
     def fake_train(options):
@@ -281,9 +281,7 @@ def test_cli_passes_fix_aspect_ratio(monkeypatch, tmp_path):
         return {"iterations": 0, "seconds": 0.0}
 
     monkeypatch.setattr(scnerf_train, "train", fake_train)
-    data = tmp_path / "data"
-    data.mkdir()
     for flag, expected in (([], False), (["--fix-aspect-ratio"], True)):
-        argv = ["scnerf", "train", "--data", str(data), "--out", str(tmp_path / "o"), *flag]
+        argv = ["scnerf", "train", "--data", str(dataset), "--out", str(tmp_path / "o"), *flag]
         assert cli.main([*argv, "--solutions"]) == 0
         assert seen["options"].fix_aspect_ratio is expected

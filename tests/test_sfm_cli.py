@@ -697,10 +697,10 @@ def test_an_empty_out_is_refused(tmp_path, capsys, monkeypatch):
     from course.cli import main
 
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(SystemExit) as exit_:
-        main(["sfm", str(BUNDLED_DIR), "--out", ""])
-    assert exit_.value.code == 2
-    assert "argument --out: is empty: give the output folder's name" in capsys.readouterr().err
+    assert main(["sfm", str(BUNDLED_DIR), "--out", ""]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "course sfm: --out is empty: give a path (an empty one would mean the current folder)"
+    )
     assert list(tmp_path.iterdir()) == []
 
 

@@ -13,10 +13,17 @@ images they name::
   ignored.
 - ``transform_matrix`` is camera-to-world in the Blender/OpenGL convention: the camera
   looks down its -z axis with +y up (``course.provided.geometry.opengl_to_opencv``
-  converts to OpenCV's camera).
-- Images are RGB or RGBA (read by Pillow; 8-bit, as the Blender scenes) and all of one
-  size. With ``white_background`` the colour is composited on white, ``rgb * a + (1 - a)``
-  (the original ``white_bkgd``), else on black, ``rgb * a``; an RGB image has alpha 1.
+  converts to OpenCV's camera). It must be rigid: its upper-left 3 x 3 a rotation
+  (``R^T R = I`` within ``ROTATION_TOLERANCE``, determinant +1), so an all-zero matrix,
+  a scaled or sheared one, or a reflection is refused.
+- Images are colour images, all of one size, read by Pillow and converted to straight
+  RGBA by ``Image.convert("RGBA")`` (one path for every kind, :func:`_read_image`): RGB
+  and RGBA (8-bit, as the Blender scenes; a 16-bit PNG Pillow reads at 8 bits, its high
+  bytes, so 65535 is 1), a palette image (its transparency, when it has one, is its
+  alpha), CMYK (a JPEG from print software: converted to RGB), YCbCr. A greyscale image is
+  refused. With ``white_background`` the colour is composited on white,
+  ``rgb * a + (1 - a)`` (the original ``white_bkgd``), else on black, ``rgb * a``; an
+  image without alpha has alpha 1.
 - Intrinsics: ``focal = 0.5 W / tan(0.5 camera_angle_x)`` for both axes and the principal
   point at the image centre, ``K = [[f, 0, W/2], [0, f, H/2], [0, 0, 1]]`` (the pixel
   (column i, row j) has its centre at (i + 0.5, j + 0.5)). The optional top-level keys
@@ -54,6 +61,9 @@ Public API
 ----------
 ``BlenderFormatError(ValueError)``
 ``load_blender(root, split="train", downscale=1, white_background=True) -> BlenderSplit``
+``check_blender(root, split="train", downscale=1) -> BlenderFiles``: every check of
+    ``load_blender`` but the images' pixels (their headers are read), for a command to
+    run before any work; ``width``, ``height`` (after ``downscale``), ``file_paths``.
 ``load_blender_splits(root, splits=("train", "val", "test"), **options) -> {split: ...}``
 ``BlenderSplit`` (frozen dataclass): ``root`` Path, ``split`` str, ``images`` float32
     (N, H, W, 3) in [0, 1], composited; ``alphas`` float32 (N, H, W); ``c2w`` float32
@@ -72,12 +82,23 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["BlenderFormatError", "BlenderSplit", "load_blender", "load_blender_splits"]
+__all__ = [
+    "BlenderFiles",
+    "BlenderFormatError",
+    "BlenderSplit",
+    "check_blender",
+    "load_blender",
+    "load_blender_splits",
+]
 
 SPLITS = ("train", "val", "test")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 BLENDER_NEAR_FAR = (2.0, 6.0)
 BLENDER_CAMERA_RADIUS = (3.5, 4.5)
+# The largest |R^T R - I| entry of a pose's rotation part: JSON's rounding is far below it.
+ROTATION_TOLERANCE = 1e-3
+# Pillow's modes of colour images, converted by Image.convert("RGBA").
+COLOUR_MODES = ("RGB", "RGBA", "RGBX", "RGBa", "P", "PA", "CMYK", "YCbCr", "LAB", "HSV")
 
 
 class BlenderFormatError(ValueError):
@@ -178,8 +199,31 @@ def _poses(path: Path, data: dict) -> np.ndarray:
             )
         if not np.all(np.isfinite(matrix)):
             raise BlenderFormatError(f"{path}: {name}: 'transform_matrix' has NaN or inf")
+        _check_rigid(matrix, f"{path}: {name}")
         poses.append(matrix)
     return np.stack(poses)
+
+
+def _check_rigid(matrix: np.ndarray, where: str) -> None:
+    """Raise unless the upper-left 3 x 3 of ``matrix`` is a rotation (see the docstring)."""
+    R = matrix[:3, :3]
+    if not np.any(R):
+        raise BlenderFormatError(
+            f"{where}: 'transform_matrix' has an all-zero rotation part: not a camera pose"
+        )
+    error = float(np.abs(R.T @ R - np.eye(3)).max())
+    if error > ROTATION_TOLERANCE:
+        raise BlenderFormatError(
+            f"{where}: the rotation part (upper-left 3x3) of 'transform_matrix' is not a "
+            f"rotation: R^T R differs from the identity by up to {error:.3g} (a scaled or "
+            "sheared matrix is not a camera pose)"
+        )
+    determinant = float(np.linalg.det(R))
+    if determinant < 0:
+        raise BlenderFormatError(
+            f"{where}: the rotation part (upper-left 3x3) of 'transform_matrix' is a "
+            f"reflection (determinant {determinant:.3g}), not a rotation"
+        )
 
 
 def _near_far(path: Path, data: dict, root: Path, split: str) -> tuple[float, float]:
@@ -234,32 +278,46 @@ def _image_path(root: Path, file_path: str) -> Path:
     return path if path.suffix.lower() in IMAGE_EXTENSIONS else path.with_name(path.name + ".png")
 
 
-def _read_image(path: Path, where: str) -> np.ndarray:
-    """The image as float32 (H, W, 4) straight RGBA in [0, 1]."""
-    import imageio.v3 as iio
+def _open_image(path: Path, where: str):
+    """The image at ``path`` opened by Pillow (its header read, not its pixels), checked to
+    be a colour image; the caller closes it."""
+    from PIL import Image
 
     if not path.is_file():
         raise BlenderFormatError(f"{where}: image {path} does not exist")
     try:
-        image = np.asarray(iio.imread(path, plugin="pillow"))
+        image = Image.open(path)
     except Exception as error:  # Pillow raises many kinds for a broken file
-        reason = (str(error).strip().splitlines() or [type(error).__name__])[0]
-        raise BlenderFormatError(f"{where}: image {path} cannot be read: {reason}") from None
-    if image.ndim != 3 or image.shape[2] not in (3, 4):
         raise BlenderFormatError(
-            f"{where}: image {path} must be RGB or RGBA, got shape {image.shape}"
+            f"{where}: image {path} cannot be read: {_reason(error)}"
+        ) from None
+    if image.mode not in COLOUR_MODES:
+        image.close()
+        raise BlenderFormatError(
+            f"{where}: image {path} must be RGB or RGBA (or palette, CMYK), got Pillow mode "
+            f"{image.mode} (greyscale)"
         )
-    if image.dtype == np.uint8:
-        image = image.astype(np.float32) / np.float32(255)
-    elif image.dtype == np.uint16:
-        image = image.astype(np.float32) / np.float32(65535)
-    elif np.issubdtype(image.dtype, np.floating):
-        image = np.clip(image.astype(np.float32), 0.0, 1.0)
-    else:
-        raise BlenderFormatError(f"{where}: image {path} has unsupported type {image.dtype}")
-    if image.shape[2] == 3:
-        image = np.concatenate([image, np.ones_like(image[..., :1])], axis=2)
     return image
+
+
+def _reason(error: Exception) -> str:
+    return (str(error).strip().splitlines() or [type(error).__name__])[0]
+
+
+def _read_image(path: Path, where: str) -> np.ndarray:
+    """The image as float32 (H, W, 4) straight RGBA in [0, 1].
+
+    The one conversion of every kind of image: Pillow's ``convert("RGBA")``, which gives
+    a palette image its transparency as alpha, turns CMYK into RGB and adds alpha 1 where
+    there is none."""
+    with _open_image(path, where) as image:
+        try:
+            rgba = np.asarray(image.convert("RGBA"))
+        except Exception as error:  # truncated or corrupt pixel data
+            raise BlenderFormatError(
+                f"{where}: image {path} cannot be read: {_reason(error)}"
+            ) from None
+    return rgba.astype(np.float32) / np.float32(255)
 
 
 def _composite(rgba: np.ndarray, s: int, white: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -277,42 +335,88 @@ def _composite(rgba: np.ndarray, s: int, white: bool) -> tuple[np.ndarray, np.nd
 # ----------------------------------------------------------------------------- loading
 
 
-def load_blender(
-    root, split: str = "train", downscale: int = 1, white_background: bool = True
-) -> BlenderSplit:
-    """Read ``root/transforms_{split}.json`` and its images (see the module docstring)."""
-    root = Path(root)
+def _check_downscale(downscale) -> None:
     if isinstance(downscale, bool) or not isinstance(downscale, int | np.integer):
         raise ValueError(f"downscale must be a positive integer, got {downscale!r}")
     if downscale < 1:
         raise ValueError(f"downscale must be a positive integer, got {downscale}")
+
+
+def _read_split(root: Path, split: str):
+    """The split's transforms file, its data, poses, near and far, and for every frame
+    where it is (for messages) and its image's path."""
     path = root / f"transforms_{split}.json"
     data = _read_transforms(path)
     poses = _poses(path, data)
     near, far = _near_far(path, data, root, split)
+    frames = [
+        (f"{path}: {_frame_name(k, frame)}", _image_path(root, frame["file_path"]))
+        for k, frame in enumerate(data["frames"])
+    ]
+    return path, data, poses, (near, far), frames
 
-    file_paths, images, alphas, size = [], [], [], None
-    for k, frame in enumerate(data["frames"]):
-        where = f"{path}: {_frame_name(k, frame)}"
-        image_path = _image_path(root, frame["file_path"])
-        rgba = _read_image(image_path, where)
-        if size is None:
-            size = rgba.shape[:2]
-        elif rgba.shape[:2] != size:
-            raise BlenderFormatError(
-                f"{where}: image is {rgba.shape[1]}x{rgba.shape[0]} (WxH), "
-                f"frame 0's is {size[1]}x{size[0]}"
-            )
-        rgb, alpha = _composite(rgba, int(downscale), white_background)
-        file_paths.append(image_path)
-        images.append(rgb)
-        alphas.append(alpha)
+
+def _same_size(size, shape, where: str):
+    if size is not None and shape != size:
+        raise BlenderFormatError(
+            f"{where}: image is {shape[1]}x{shape[0]} (WxH), frame 0's is {size[1]}x{size[0]}"
+        )
+    return shape
+
+
+def _check_size(path: Path, data: dict, size, downscale: int) -> None:
     H, W = size
     for key, actual in (("w", W), ("h", H)):
         if key in data and data[key] != actual:
             raise BlenderFormatError(f"{path}: '{key}' is {data[key]} but the images have {actual}")
     if H < downscale or W < downscale:
         raise ValueError(f"downscale {downscale} is larger than the {W}x{H} images")
+
+
+@dataclass(frozen=True)
+class BlenderFiles:
+    """What :func:`check_blender` found: the images' size after ``downscale``, and their
+    paths (as :attr:`BlenderSplit.file_paths`)."""
+
+    width: int
+    height: int
+    file_paths: list[Path]
+
+
+def check_blender(root, split: str = "train", downscale: int = 1) -> BlenderFiles:
+    """Check ``root/transforms_{split}.json`` and its images as :func:`load_blender` does,
+    reading only the images' headers. Raises what :func:`load_blender` would (pixel data
+    that is corrupt past the header is found only by reading it)."""
+    root = Path(root)
+    _check_downscale(downscale)
+    path, data, _, _, frames = _read_split(root, split)
+    size = None
+    for where, image_path in frames:
+        with _open_image(image_path, where) as image:
+            size = _same_size(size, image.size[::-1], where)
+    _check_size(path, data, size, downscale)
+    paths = [image_path for _, image_path in frames]
+    return BlenderFiles(size[1] // downscale, size[0] // downscale, paths)
+
+
+def load_blender(
+    root, split: str = "train", downscale: int = 1, white_background: bool = True
+) -> BlenderSplit:
+    """Read ``root/transforms_{split}.json`` and its images (see the module docstring)."""
+    root = Path(root)
+    _check_downscale(downscale)
+    path, data, poses, (near, far), frames = _read_split(root, split)
+
+    file_paths, images, alphas, size = [], [], [], None
+    for where, image_path in frames:
+        rgba = _read_image(image_path, where)
+        size = _same_size(size, rgba.shape[:2], where)
+        rgb, alpha = _composite(rgba, int(downscale), white_background)
+        file_paths.append(image_path)
+        images.append(rgb)
+        alphas.append(alpha)
+    _check_size(path, data, size, downscale)
+    H, W = size
 
     if "fl_x" in data:
         fx = float(data["fl_x"])

@@ -29,7 +29,8 @@ Public API
     ``pairs`` (P, 2), ``keypoints`` per image, ``upsample`` factor; ``len()``, ``summary()``.
 ``find_correspondences(images, c2w, **options) -> Correspondences``
 ``load_or_find(cache_path, images, c2w, **options) -> Correspondences``: cached in an
-    ``.npz`` keyed by the images, the poses and the options.
+    ``.npz`` keyed by the images, the poses and the options (a cache that cannot be read
+    is found again, with a warning).
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import sys
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -176,24 +179,30 @@ def _cache_key(images: np.ndarray, c2w: np.ndarray, settings: dict) -> str:
     return digest.hexdigest()
 
 
-def load_or_find(cache_path, images, c2w, **options) -> Correspondences:
-    """:func:`find_correspondences`, cached in ``cache_path`` (an ``.npz``)."""
+def load_or_find(cache_path, images, c2w, *, warn=None, **options) -> Correspondences:
+    """:func:`find_correspondences`, cached in ``cache_path`` (an ``.npz``).
+
+    A cache of other images, poses or options is found again and replaced; so is one that
+    cannot be read (truncated, not an ``.npz``, keys missing), after ``warn`` (a function
+    of one line; by default printed on stderr) says so and names the file.
+    """
     settings = {**DEFAULTS, **options}
     images = np.asarray(images)
     key = _cache_key(images, c2w, settings)
     cache_path = Path(cache_path)
     if cache_path.is_file():
-        with np.load(cache_path) as stored:
-            if str(stored["key"]) == key:
-                return Correspondences(
-                    idx_a=stored["idx_a"],
-                    idx_b=stored["idx_b"],
-                    p_a=stored["p_a"],
-                    p_b=stored["p_b"],
-                    pairs=stored["pairs"],
-                    keypoints=stored["keypoints"].tolist(),
-                    upsample=int(stored["upsample"]),
-                )
+        try:
+            stored = _read_cache(cache_path, key)
+        except (OSError, ValueError, KeyError, EOFError, TypeError, AttributeError,
+                zipfile.BadZipFile) as error:  # fmt: skip
+            reason = (str(error).strip().splitlines() or [type(error).__name__])[0]
+            (warn or _warn)(
+                f"{cache_path} cannot be read ({type(error).__name__}: {reason}): the "
+                "correspondences are found again and the file replaced"
+            )
+            stored = None
+        if stored is not None:
+            return stored
     found = find_correspondences(images, c2w, **options)
     cache_path.parent.mkdir(parents=True, exist_ok=True)
     temporary = cache_path.with_name(cache_path.name + ".tmp.npz")
@@ -210,3 +219,23 @@ def load_or_find(cache_path, images, c2w, **options) -> Correspondences:
     )
     temporary.replace(cache_path)
     return found
+
+
+def _read_cache(path: Path, key: str) -> Correspondences | None:
+    """The correspondences stored in ``path`` under ``key``; None when they are another key's."""
+    with np.load(path) as stored:
+        if str(stored["key"]) != key:
+            return None
+        return Correspondences(
+            idx_a=stored["idx_a"],
+            idx_b=stored["idx_b"],
+            p_a=stored["p_a"],
+            p_b=stored["p_b"],
+            pairs=stored["pairs"],
+            keypoints=stored["keypoints"].tolist(),
+            upsample=int(stored["upsample"]),
+        )
+
+
+def _warn(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr)

@@ -34,7 +34,7 @@ def load_sfm_ground_truth(folder) -> dict:
     Raises:
         FileNotFoundError: there is no ``ground_truth.json``.
         DatasetFormatError: (a ``ValueError``) the file is not JSON (its line named), or
-            not laid out as the module docstring says (a missing key, an array of the
+            not laid out as ``docs/formats.md`` says (a missing key, an array of the
             wrong shape, repeated image ids, a point id out of range); the message names
             the file and what is wrong.
     """

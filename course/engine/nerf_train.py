@@ -7,15 +7,16 @@ builds the rays, ``NeRF`` is the field, ``train_step`` (and inside it ``render_r
 trains it, and ``render_rays`` renders the test views.
 
 What the trainer adds around them:
-- batches of random rays across all training images; Adam with an exponential learning
-  rate decay from ``lr`` to ``lr_final`` over the budget (a number of steps, or
-  ``--max-minutes``, in which case the decay follows the clock so a short run still ends
-  decayed);
-- an occupancy grid that skips the MLP on samples in empty space (``occupancy.py``);
-- a guard that stops on a non-finite loss or a collapse, with a clear message, keeping
-  the last good checkpoint; checkpoints written atomically, ``--resume`` picks them up;
-- a progress bar with the loss and PSNR; the device chosen automatically (CUDA when
-  present, else the CPU with one thread per core);
+- its step (:class:`NeRFMethod`): batches of random rays across all training images,
+  Adam; the rest is the training loop's (``loop.py``, shared with ``course scnerf
+  train``): the learning rate's exponential decay from ``lr`` to ``lr_final`` over the
+  budget (a number of steps, or ``--max-minutes``, in which case the decay follows the
+  clock so a short run still ends decayed), the occupancy grid's refresh (the grid,
+  ``occupancy.py``, skips the MLP on samples in empty space), the progress bar, atomic
+  checkpoints that ``--resume`` picks up, and the guards that stop a divergence or a
+  collapse with a clear message, keeping the last good checkpoint;
+- the device chosen automatically (CUDA when present, else the CPU with one thread per
+  core);
 - evaluation: test PSNR, SSIM (scikit-image), test renders beside the ground truth with
   depth, an orbit GIF, and ``OUT/metrics.json`` with the PSNR-against-time curve.
 """
@@ -26,7 +27,6 @@ import dataclasses
 import json
 import math
 import os
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,17 +34,23 @@ import numpy as np
 import torch
 
 from course import impl
+from course.engine.loop import (
+    LoopSettings,
+    RunIdentity,
+    TrainingError,
+    TrainingLoop,
+    preset_decay,
+    save_checkpoint,  # noqa: F401 (the tests import it from here)
+    trainer_of,
+)
+from course.engine.loop import load_checkpoint as _load_checkpoint
 from course.engine.nerf_config import PRESETS, Preset
+from course.engine.nerf_options import TrainOptions  # the options, written once
 from course.engine.occupancy import OccupancyGrid, SkipEmpty
 from course.provided.metrics import image_psnr, psnr, ssim
 
 CHECKPOINT = "checkpoint.pt"
 CHECKPOINT_KEYS = ("preset", "coarse", "fine", "optimizer", "grid", "step", "seconds", "curve")
-MAX_PROBES = 1 << 16  # cells of the occupancy grid probed per refresh (every 16 steps)
-
-
-class TrainingError(RuntimeError):
-    """Training stopped (divergence, collapse, a bad checkpoint): a one-line reason."""
 
 
 # --- device and data ------------------------------------------------------------------
@@ -232,12 +238,6 @@ def _parameters(coarse, fine):
     return list(coarse.parameters()) + (list(fine.parameters()) if fine is not None else [])
 
 
-def _all_finite(modules) -> bool:
-    return all(
-        bool(torch.isfinite(p).all()) for m in modules if m is not None for p in m.parameters()
-    )
-
-
 def _density_fn(model):
     def density(points):
         directions = torch.zeros_like(points)
@@ -250,29 +250,10 @@ def _density_fn(model):
 # --- checkpoints ------------------------------------------------------------------------
 
 
-def save_checkpoint(path: Path, state: dict) -> None:
-    """Write ``state`` to ``path`` atomically (a temporary file, then a rename)."""
-    temporary = path.with_name(path.name + ".tmp")
-    try:
-        torch.save(state, temporary)
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
-
-
 def load_checkpoint(path: Path, device) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise TrainingError(f"{path}: no such checkpoint")
-    try:
-        state = torch.load(path, map_location=device, weights_only=False)
-    except Exception as error:  # a truncated or foreign file
-        raise TrainingError(f"{path}: not a NeRF checkpoint ({type(error).__name__})") from None
-    missing = [key for key in CHECKPOINT_KEYS if not isinstance(state, dict) or key not in state]
-    if missing:
-        raise TrainingError(f"{path}: not a NeRF checkpoint (no {', '.join(missing)})")
-    return state
+    """A checkpoint of either trainer (``loop.save_checkpoint`` wrote it), or a one-line
+    :class:`TrainingError` when it is missing or not one."""
+    return _load_checkpoint(path, device, CHECKPOINT_KEYS)
 
 
 def models_from_checkpoint(state: dict, device):
@@ -437,27 +418,6 @@ def write_renders(
 # --- training ---------------------------------------------------------------------------
 
 
-@dataclass
-class TrainOptions:
-    data: Path
-    out: Path
-    preset: str = "cpu"
-    max_minutes: float | None = None
-    iterations: int | None = None
-    resume: bool = False
-    seed: int = 0
-    device: str | None = None
-    downscale: int = 1
-    progress: bool = True
-    evaluate: bool = True  # render the test views, the orbit, metrics.json at the end
-    eval_views: int | None = None  # score this many evenly spaced test views (None: all)
-    orbit: bool = True
-    curve_every_s: float = 15.0  # PSNR-against-time points, on a fixed set of test rays
-    checkpoint_every_s: float = 60.0
-    overrides: dict = field(default_factory=dict)  # Preset fields to change (benchmarks)
-    network: type | None = None  # a class to use instead of NeRF (benchmarks)
-
-
 def _centre_crop(views: Views, size: float) -> torch.Tensor:
     """Flat indices (into every pixel of every view) of the central ``size`` of each image."""
     h0 = int(views.height * (1 - size) / 2)
@@ -467,10 +427,6 @@ def _centre_crop(views: Views, size: float) -> torch.Tensor:
     pixels = (rows[:, None] * views.width + columns[None, :]).reshape(-1)
     images = torch.arange(views.count)[:, None] * (views.height * views.width)
     return (images + pixels[None, :]).reshape(-1)
-
-
-def _lr(preset: Preset, progress: float) -> float:
-    return preset.lr * (preset.lr_final / preset.lr) ** min(max(progress, 0.0), 1.0)
 
 
 def _probe_rays(views: Views, count: int, generator) -> tuple:
@@ -497,10 +453,81 @@ def _probe_psnr(model_module, fields, probe, views, preset) -> float:
     return psnr(torch.mean((rendered["rgb"] - target.cpu()) ** 2))
 
 
+class NeRFMethod:
+    """One NeRF training step (a batch of random rays across every training image, the
+    student's ``train_step``) and the state it changes; the loop (``loop.py``) does the
+    rest: budget, learning rate, occupancy grid, progress, checkpoints, guards."""
+
+    def __init__(self, preset: Preset, coarse, fine, grid, train_views: Views, test_views: Views,
+                 generator, probe_generator):  # fmt: skip
+        self.preset = preset
+        self.model_module = impl.load("nerf.model")
+        self.coarse, self.fine, self.grid = coarse, fine, grid
+        self.fields = _fields(coarse, fine, grid)  # what renders: the grid skips empty space
+        self.optimizer = torch.optim.Adam(_parameters(coarse, fine), lr=preset.lr)
+        self.decays = [preset_decay(self.optimizer, preset)]
+        self.generator = generator
+        self.views, self.test_views = train_views, test_views
+        self.rays_o = train_views.rays_o.reshape(-1, 3)
+        self.rays_d = train_views.rays_d.reshape(-1, 3)
+        self.target = train_views.rgb.reshape(-1, 3)
+        self.crop = _centre_crop(train_views, preset.precrop_size).to(self.rays_o.device)
+        self.probe = _probe_rays(test_views, 2048, probe_generator)  # the curve's test rays
+
+    def _batch(self, step: int, fraction: float) -> torch.Tensor:
+        """Indices of this step's rays: from the images' centres during the warm-up."""
+        preset, device = self.preset, self.rays_o.device
+        size = (preset.batch_rays,)
+        if step < preset.precrop_steps or fraction < preset.precrop_budget:
+            pick = torch.randint(len(self.crop), size, generator=self.generator, device=device)
+            return self.crop[pick]
+        return torch.randint(self.rays_o.shape[0], size, generator=self.generator, device=device)
+
+    def step(self, step: int, fraction: float) -> dict:
+        index = self._batch(step, fraction)
+        preset = self.preset
+        try:
+            stats = self.model_module.train_step(
+                self.fields[0], self.fields[1], self.optimizer, self.rays_o[index],
+                self.rays_d[index], self.target[index], self.views.near, self.views.far,
+                preset.n_coarse, preset.n_fine, white_background=True, generator=self.generator,
+            )  # fmt: skip
+        except ValueError as error:
+            if "finite" in str(error):  # train_step refuses a NaN loss: the loop says so
+                return {"loss": math.nan, "psnr": math.nan}
+            raise
+        return {"loss": stats["loss"], "psnr": stats["psnr"]}
+
+    def curve_point(self, step: int, fraction: float, recent_psnr) -> dict:
+        return {"psnr": _probe_psnr(self.model_module, self.fields, self.probe,
+                                    self.test_views, self.preset)}  # fmt: skip
+
+    def grid_density(self, points: torch.Tensor) -> torch.Tensor:
+        return _density_fn(self.coarse)(points)
+
+    def parameters(self):
+        return _parameters(self.coarse, self.fine)
+
+    def state_dict(self) -> dict:
+        return {
+            "coarse": self.coarse.state_dict(),
+            "fine": self.fine.state_dict() if self.fine is not None else None,
+            "optimizer": self.optimizer.state_dict(),
+            "grid": self.grid.state_dict() if self.grid is not None else None,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.coarse.load_state_dict(state["coarse"])
+        if self.fine is not None and state.get("fine") is not None:
+            self.fine.load_state_dict(state["fine"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        if self.grid is not None and state.get("grid"):
+            self.grid = OccupancyGrid.from_state(state["grid"], self.rays_o.device)
+            self.fields = _fields(self.coarse, self.fine, self.grid)
+
+
 def train(options: TrainOptions) -> dict:
     """Train, checkpoint, evaluate; returns the metrics written to ``OUT/metrics.json``."""
-    from tqdm import tqdm
-
     if options.preset not in PRESETS:
         raise ValueError(f"--preset must be one of {', '.join(PRESETS)}, got {options.preset!r}")
     if options.max_minutes is not None and not options.max_minutes > 0:
@@ -510,153 +537,35 @@ def train(options: TrainOptions) -> dict:
         preset = preset.replace(iterations=int(options.iterations))
     out = Path(options.out)
     device = pick_device(options.device)
+    # Made first: it refuses another run's checkpoint before the data is read.
+    loop = TrainingLoop(
+        LoopSettings(
+            identity=RunIdentity("nerf", preset, Path(options.data), options.downscale),
+            steps=preset.iterations, max_minutes=options.max_minutes,
+            checkpoint=out / CHECKPOINT, resume=options.resume, device=device,
+            progress=options.progress, curve_every_s=options.curve_every_s,
+            checkpoint_every_s=options.checkpoint_every_s,
+        )
+    )  # fmt: skip
     torch.manual_seed(options.seed)
     generator = torch.Generator(device=device).manual_seed(options.seed)
-    cpu_generator = torch.Generator().manual_seed(options.seed + 1)
+    probe_generator = torch.Generator().manual_seed(options.seed + 1)
 
     train_views = load_views(options.data, "train", device, options.downscale)
     test_views = load_views(options.data, "test", device, options.downscale)
-    model_module = impl.load("nerf.model")
     coarse, fine = build_models(preset, device, options.network)
-    optimizer = torch.optim.Adam(_parameters(coarse, fine), lr=preset.lr)
     grid = None
     if preset.occupancy_grid:
         centre, half_size = views_cube(train_views)
         grid = OccupancyGrid(centre, half_size, preset.grid_resolution, device=device)
         grid.carve(train_views.c2w, train_views.K, train_views.alphas)
         grid.use_density = False  # until the warm-up ends
-
+    method = NeRFMethod(preset, coarse, fine, grid, train_views, test_views, generator,
+                        probe_generator)  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
-    checkpoint_path = out / CHECKPOINT
-    step, elapsed, curve = 0, 0.0, []
-    if options.resume and checkpoint_path.is_file():
-        state = load_checkpoint(checkpoint_path, device)
-        if state["preset"]["name"] != preset.name:
-            raise TrainingError(
-                f"{checkpoint_path} was trained with --preset {state['preset']['name']}, "
-                f"not {preset.name}"
-            )
-        if "generator" in state:
-            generator.set_state(state["generator"].to(generator.get_state().device))
-        coarse.load_state_dict(state["coarse"])
-        if fine is not None and state.get("fine") is not None:
-            fine.load_state_dict(state["fine"])
-        optimizer.load_state_dict(state["optimizer"])
-        if grid is not None and state.get("grid"):
-            grid = OccupancyGrid.from_state(state["grid"], device)
-        step, elapsed, curve = state["step"], state["seconds"], state["curve"]
-        if state.get("budget_s") is not None and options.max_minutes is None:
-            options.max_minutes = state["budget_s"] / 60
-
-    budget_s = None if options.max_minutes is None else 60.0 * options.max_minutes
-    total_steps = preset.iterations
-
-    def progress_fraction() -> float:
-        if budget_s is not None:
-            return elapsed / budget_s
-        return step / max(total_steps, 1)
-
-    def checkpoint_state() -> dict:
-        return {
-            "preset": {**preset.__dict__, "skips": list(preset.skips)},
-            "coarse": coarse.state_dict(),
-            "fine": fine.state_dict() if fine is not None else None,
-            "optimizer": optimizer.state_dict(),
-            "grid": grid.state_dict() if grid is not None else None,
-            "step": step,
-            "seconds": elapsed,
-            "budget_s": budget_s,
-            "curve": curve,
-            "generator": generator.get_state(),
-            "data": str(Path(options.data).resolve()),
-            "downscale": options.downscale,
-            "implementation": impl.implementation(),
-        }
-
-    rays_o = train_views.rays_o.reshape(-1, 3)
-    rays_d = train_views.rays_d.reshape(-1, 3)
-    target = train_views.rgb.reshape(-1, 3)
-    n_rays = rays_o.shape[0]
-    crop = _centre_crop(train_views, preset.precrop_size).to(device)
-    probe = _probe_rays(test_views, 2048, cpu_generator)
-    fields = _fields(coarse, fine, grid)
-    baseline = psnr(torch.mean((target - target.mean(0)) ** 2))  # a constant colour's PSNR
-    best_psnr, last_checkpoint, last_curve = -math.inf, elapsed, elapsed - options.curve_every_s
-
-    def record_curve() -> None:
-        if not _all_finite((coarse, fine)):
-            raise TrainingError(_diverged(step, checkpoint_path))
-        value = _probe_psnr(model_module, fields, probe, test_views, preset)
-        curve.append({"seconds": elapsed, "step": step, "psnr": value})
-
-    if step == 0 and not curve:
-        record_curve()
-    bar = tqdm(
-        total=int(budget_s) if budget_s is not None else total_steps,
-        initial=int(elapsed) if budget_s is not None else step,
-        unit="s" if budget_s is not None else "it",
-        desc=f"nerf {preset.name}",
-        disable=not options.progress,
-        dynamic_ncols=True,
-    )
-    recent = []
-    try:
-        while (elapsed < budget_s) if budget_s is not None else (step < total_steps):
-            started = time.perf_counter()
-            for group in optimizer.param_groups:
-                group["lr"] = _lr(preset, progress_fraction())
-            if step < preset.precrop_steps or progress_fraction() < preset.precrop_budget:
-                index = crop[torch.randint(len(crop), (preset.batch_rays,), generator=generator,
-                                           device=device)]  # fmt: skip
-            else:
-                index = torch.randint(
-                    n_rays, (preset.batch_rays,), generator=generator, device=device
-                )
-            try:
-                stats = model_module.train_step(
-                    fields[0], fields[1], optimizer, rays_o[index], rays_d[index],
-                    target[index], train_views.near, train_views.far, preset.n_coarse,
-                    preset.n_fine, white_background=True, generator=generator,
-                )  # fmt: skip
-            except ValueError as error:
-                if "finite" in str(error):
-                    raise TrainingError(_diverged(step, checkpoint_path)) from None
-                raise
-            if not math.isfinite(stats["loss"]):
-                raise TrainingError(_diverged(step, checkpoint_path))
-            step += 1
-            if grid is not None and step % 16 == 0:
-                grid.use_density = progress_fraction() >= preset.grid_warmup
-                hull_cells = max(int(grid.hull.sum()), 1)
-                fraction = min(1.0, MAX_PROBES / hull_cells)
-                grid.refresh(_density_fn(coarse), fraction=fraction, generator=generator)
-            elapsed += time.perf_counter() - started
-            recent.append(stats["psnr"])
-            recent = recent[-50:]
-            bar.set_postfix(loss=f"{stats['loss']:.4f}", psnr=f"{np.mean(recent):.2f}")
-            bar.update((int(elapsed) - bar.n) if budget_s is not None else 1)
-            best_psnr = max(best_psnr, float(np.mean(recent)))
-            if step >= 500 and progress_fraction() > 0.25 and best_psnr < baseline + 1.0:
-                raise TrainingError(
-                    f"training collapsed: after {step} steps the training PSNR is "
-                    f"{best_psnr:.2f} dB, no better than a constant colour ({baseline:.2f} dB); "
-                    "try another --seed"
-                    + (f" (the last good checkpoint is {checkpoint_path})"
-                       if checkpoint_path.is_file() else "")
-                )  # fmt: skip
-            if elapsed - last_curve >= options.curve_every_s:
-                record_curve()
-                last_curve = elapsed
-            if elapsed - last_checkpoint >= options.checkpoint_every_s:
-                if _all_finite((coarse, fine)):
-                    save_checkpoint(checkpoint_path, checkpoint_state())
-                last_checkpoint = elapsed
-    finally:
-        bar.close()
-    record_curve()
-    if not _all_finite((coarse, fine)):
-        raise TrainingError(_diverged(step, checkpoint_path))
-    save_checkpoint(checkpoint_path, checkpoint_state())
+    target = method.target
+    constant = psnr(torch.mean((target - target.mean(0)) ** 2))  # a constant colour's PSNR
+    result = loop.run(method, generator, constant)
 
     metrics = {
         "preset": preset.name,
@@ -664,12 +573,16 @@ def train(options: TrainOptions) -> dict:
         "implementation": impl.implementation(),
         "data": str(options.data),
         "device": str(device),
-        "iterations": step,
-        "seconds": elapsed,
-        "iterations_per_second": step / max(elapsed, 1e-9),
-        "curve": curve,
+        "iterations": result.step,
+        "seconds": result.seconds,
+        "iterations_per_second": result.step / max(result.seconds, 1e-9),
+        "curve": result.curve,
         "checkpoint": CHECKPOINT,
+        "timers": result.timers,
     }
+    if result.note:
+        metrics["note"] = result.note
+    grid, fields = method.grid, method.fields  # a resumed run has the checkpoint's grid
     if grid is not None:
         metrics["occupancy"] = {
             "occupied_fraction": grid.occupied_fraction(),
@@ -692,58 +605,31 @@ def train(options: TrainOptions) -> dict:
     return metrics
 
 
-def _diverged(step: int, checkpoint: Path) -> str:
-    kept = f"; the last good checkpoint is {checkpoint}" if checkpoint.is_file() else ""
-    return (
-        f"training diverged at step {step}: the loss or the weights are not finite "
-        f"(try a lower learning rate){kept}"
-    )
-
-
 def render(checkpoint: Path, out: Path, data: Path | None = None, orbit: bool = False,
            progress: bool = True) -> dict:  # fmt: skip
-    """``course nerf render``: the test views (and an orbit GIF) of a trained model."""
+    """``course nerf render``: the test views (and an orbit GIF) of a trained model.
+
+    A self-calibration checkpoint (``course scnerf train``) renders its held-out views with
+    the camera it learned (intrinsics, distortion, ray offsets, the poses aligned), as its
+    training run scored them; ``get_rays`` on the dataset's camera would be another camera.
+    """
     device = pick_device()
     state = load_checkpoint(checkpoint, device)
     preset, coarse, fine, grid = models_from_checkpoint(state, device)
     data = Path(data) if data is not None else Path(state["data"])
-    views = load_views(data, "test", device, state.get("downscale", 1))
+    if trainer_of(state) == "scnerf":
+        if orbit:
+            raise TrainingError(
+                f"{checkpoint} is a self-calibration checkpoint (course scnerf train): its rays "
+                "come from the camera it learned, and an orbit has none; render without --orbit"
+            )
+        from course.engine.scnerf_train import checkpoint_test_views
+
+        views = checkpoint_test_views(state, data, device)
+    else:
+        views = load_views(data, "test", device, state.get("downscale", 1))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     metrics = write_renders(out, views, coarse, fine, grid, preset, orbit=orbit, progress=progress)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
-
-
-def run(args) -> int:
-    """``course nerf train`` and ``course nerf render``: the command line's glue."""
-    try:
-        if args.nerf_command == "train":
-            if not Path(args.data).is_dir():
-                raise ValueError(f"{args.data}: dataset folder does not exist")
-            if args.iterations is not None and args.iterations < 1:
-                raise ValueError(f"--iterations must be at least 1, got {args.iterations}")
-            if args.downscale < 1:
-                raise ValueError(f"--downscale must be at least 1, got {args.downscale}")
-            options = TrainOptions(
-                data=args.data, out=args.out, preset=args.preset, max_minutes=args.max_minutes,
-                iterations=args.iterations, resume=args.resume, seed=args.seed,
-                downscale=args.downscale,
-            )  # fmt: skip
-            metrics = train(options)
-            print(
-                f"trained {metrics['iterations']} steps in {metrics['seconds']:.0f} s "
-                f"({metrics['iterations_per_second']:.2f} it/s): test PSNR "
-                f"{metrics['test_psnr']:.2f} dB, SSIM {metrics['test_ssim']:.3f}"
-            )
-            print(
-                f"wrote {args.out}/{CHECKPOINT}, {args.out}/test/, {args.out}/orbit.gif and "
-                f"{args.out}/metrics.json"
-            )
-            return 0
-        metrics = render(args.checkpoint, args.out, data=args.data, orbit=args.orbit)
-        print(f"test PSNR {metrics['test_psnr']:.2f} dB, SSIM {metrics['test_ssim']:.3f}")
-        print(f"wrote {args.out}/test/" + (f" and {args.out}/orbit.gif" if args.orbit else ""))
-        return 0
-    except TrainingError as error:
-        raise ValueError(str(error)) from None

@@ -1,9 +1,11 @@
 """``course scnerf train``: a NeRF that learns its camera (modules 12 and 13 at work).
 
-The loop of ``course nerf train`` (module 11's networks, ``render_rays``, the occupancy
-grid, checkpoints) with the rays made by the student's ``SelfCalibratingCamera``
-(module 12) instead of ``get_rays``, so that the photometric loss reaches the camera,
-plus the projected ray distance on correspondences and the curriculum (module 13):
+The loop of ``course nerf train`` (``loop.py``: budget, learning rates, the occupancy
+grid, checkpoints, resume, the guards; module 11's networks and ``render_rays``), with a
+step of its own (:class:`SCNeRFMethod`) whose rays are made by the student's
+``SelfCalibratingCamera`` (module 12) instead of ``get_rays``, so that the photometric
+loss reaches the camera, plus the projected ray distance on correspondences and the
+curriculum (module 13):
 
 1. **Data**: a self-calibration dataset (``COURSE_SPEC.md``): ``transforms_train.json``
    and ``transforms_test.json`` hold the initial camera (``fl_x, fl_y, cx, cy, k1, k2``,
@@ -48,8 +50,7 @@ from __future__ import annotations
 
 import json
 import math
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -59,24 +60,27 @@ from course import impl
 from course.data.blender import load_blender
 from course.data.correspondences import DEFAULTS as MATCH_DEFAULTS
 from course.data.correspondences import load_or_find
+from course.engine.loop import (
+    Decay,
+    LoopSettings,
+    RunIdentity,
+    TrainingLoop,
+    preset_decay,
+)
 from course.engine.nerf_config import PRESETS
 from course.engine.nerf_train import (
-    TrainingError,
     Views,
-    _all_finite,
     _density_fn,
     _fields,
-    _lr,
     _parameters,
     build_models,
-    load_checkpoint,
     pick_device,
     render_image,
-    save_checkpoint,
     scene_cube,
     write_renders,
 )
 from course.engine.occupancy import OccupancyGrid
+from course.engine.scnerf_options import DEFAULT_SCHEDULE, STAGE_CHOICES, SCTrainOptions
 from course.evaluation.calibration import (
     align_poses,
     camera_errors,
@@ -90,8 +94,6 @@ from course.evaluation.calibration import (
 from course.provided.metrics import image_psnr, psnr, ssim
 
 CHECKPOINT = "checkpoint.pt"
-STAGE_CHOICES = ("camera", "distortion", "prd")
-DEFAULT_SCHEDULE = (0.1, 0.15, 0.2)
 # Adam's step sizes per camera group at the start (decayed tenfold by the end). Adam moves
 # each parameter by about its learning rate per step, so these are in the parameters'
 # units: intrinsics in units of the focal length (scaled by it below), the 6D rotation in
@@ -110,50 +112,6 @@ CAMERA_LR = {
 PRESET_CHANGES = {"cpu": {"n_coarse": 32, "n_fine": 16, "batch_rays": 512}}
 PRD_BATCH = 1024
 PRD_EXTRA_STEPS = 3  # camera-only steps on the distance after each joint step
-MAX_PROBES = 1 << 16
-
-
-@dataclass
-class SCTrainOptions:
-    data: Path
-    out: Path
-    init: str = "given"
-    stages: tuple[str, ...] = STAGE_CHOICES
-    schedule: tuple[float, float, float] = DEFAULT_SCHEDULE
-    preset: str = "cpu"
-    max_minutes: float | None = None
-    iterations: int | None = None
-    resume: bool = False
-    seed: int = 0
-    device: str | None = None
-    progress: bool = True
-    evaluate: bool = True
-    eval_views: int | None = None
-    curve_every_s: float = 15.0
-    checkpoint_every_s: float = 60.0
-    # The distance (pixels) against the MSE: only the camera feels it, and at 0.05 the
-    # photometric pull of a young NeRF won (scnerf_object, 2 minutes: pixel rays 0.46 px,
-    # focal +1.4%, principal point 1.3 px at 0.05; 0.28 px, +0.9%, 0.9 px at 0.5; 5 as 0.5).
-    prd_weight: float = 0.5
-    prd_threshold_px: float | None = None  # default: 3% of the image diagonal
-    # Once the distance is on, the intrinsics and the distortion learn from it alone, not
-    # from the photometric loss (off: both, as in the paper). The photometric loss of a
-    # NeRF still blurry drove fy 2.2% off on building_nerf in 3 minutes, where the
-    # distance alone keeps it within 0.3%. On, at the same budgets: the chain's rays 0.85
-    # against 1.17 px, the unseen 96 x 72 lens fx +1.02% against +1.30%, scnerf_forward's
-    # focal +4.9% against +6.9% but 21.66 against 22.23 dB held out; hence off for now.
-    lens_from_prd: bool = False
-    # fy / fx held at the start's value (``--fix-aspect-ratio``): both focal lengths take
-    # their mean relative change after every camera step, as OpenCV's
-    # CALIB_FIX_ASPECT_RATIO. For a start whose aspect ratio is known (a calibrated K, a
-    # COLMAP camera): cameras at one height, looking level, barely fix fy, as a vertical
-    # stretch of the scene about their plane looks like a change of fy (the chain's
-    # building_nerf: fy -2.2% free, fx = fy -0.3% held, in 3 minutes). Off by default, as
-    # in the paper, which learns fx and fy apart.
-    fix_aspect_ratio: bool = False
-    grid_size: int = 10
-    matching: dict = field(default_factory=dict)  # correspondence options
-    overrides: dict = field(default_factory=dict)  # NeRF preset fields to change
 
 
 # --- data -------------------------------------------------------------------------------
@@ -333,10 +291,167 @@ def _prd_loss(prd_module, camera, matches, threshold: float, generator):
 # --- training -----------------------------------------------------------------------------
 
 
+def _tick(fraction: float) -> int:
+    """The curriculum's clock: thousandths of the budget."""
+    return min(int(1000 * fraction), 1000)
+
+
+class SCNeRFMethod:
+    """One step of the NeRF and its camera together, and the state it changes; the loop
+    (``loop.py``) does the rest, as for ``course nerf train``.
+
+    A step: the curriculum's groups are made trainable, a batch of random pixels of random
+    training images gets its rays from the camera, both passes' MSE (plus, once the ``prd``
+    stage is on, the projected ray distance) trains networks and camera; then the camera
+    takes ``PRD_EXTRA_STEPS`` more steps on the distance alone.
+    """
+
+    def __init__(self, options: SCTrainOptions, preset, curriculum, camera, coarse, fine, grid,
+                 frame: SceneFrame, train_data, focal: float, matches, threshold: float,
+                 generator, truth=None):  # fmt: skip
+        self.options, self.preset, self.curriculum = options, preset, curriculum
+        self.model_module = impl.load("nerf.model")
+        self.prd_module = impl.load("scnerf.prd")
+        self.camera, self.coarse, self.fine, self.grid = camera, coarse, fine, grid
+        self.fields = _fields(coarse, fine, grid)
+        self.frame, self.matches, self.threshold = frame, matches, threshold
+        self.generator = generator
+        self.device = camera.K0.device
+        self.images = train_data.images.to(self.device)
+        height, width, n_images = train_data.height, train_data.width, len(train_data)
+        self.camera_shape = [height, width, n_images, options.grid_size]
+        self.near, self.far = train_data.near, train_data.far
+        self.optimizer = torch.optim.Adam(_parameters(coarse, fine), lr=preset.lr)
+        self.camera_optimizer = camera_optimizer(camera, focal, frame.scale)
+        self.decays = [
+            preset_decay(self.optimizer, preset),
+            Decay(self.camera_optimizer, 0.1,
+                  [group["initial_lr"] for group in self.camera_optimizer.param_groups]),
+        ]  # fmt: skip
+        self.truth = truth  # with ground truth, the curve records the camera's errors
+        self.train_true = truth.poses(train_data.file_paths) if truth is not None else None
+        probe = torch.Generator().manual_seed(options.seed + 7)  # the curve's fixed pairs
+        self.probe_matches = torch.randperm(len(matches), generator=probe)[:2000].numpy()
+
+    def _camera_step(self) -> None:
+        self.camera_optimizer.step()
+        if self.options.fix_aspect_ratio:
+            _tie_focal_lengths(self.camera)
+
+    def step(self, step: int, fraction: float) -> dict:
+        options, preset, camera = self.options, self.preset, self.camera
+        groups = self.curriculum.groups(_tick(fraction))
+        _set_trainable(camera, groups)
+        n_images, height, width = self.images.shape[:3]
+        flat = torch.randint(n_images * height * width, (preset.batch_rays,),
+                             generator=self.generator, device=self.device)  # fmt: skip
+        image_idx, pixel = flat // (height * width), flat % (height * width)
+        rows, columns = pixel // width, pixel % width
+        pixels = torch.stack([columns, rows], dim=-1).float() + 0.5
+        target = self.images[image_idx, rows, columns]
+        rays_o, rays_d = self.frame(*camera(image_idx, pixels))
+        out_rays = self.model_module.render_rays(
+            self.fields[0], self.fields[1], rays_o, rays_d, self.near, self.far,
+            preset.n_coarse, preset.n_fine, perturb=True, white_background=True,
+            generator=self.generator,
+        )  # fmt: skip
+        loss_rgb = torch.mean((out_rays["coarse"]["rgb"] - target) ** 2)
+        final = out_rays.get("fine") or out_rays["coarse"]
+        mse_final = torch.mean((final["rgb"] - target) ** 2)
+        loss = loss_rgb + (mse_final if out_rays.get("fine") is not None else 0.0)
+        use_prd = "prd" in groups and len(self.matches) > 0
+        prd_used, prd_term = 0, None
+        if use_prd:
+            prd_loss, prd_used = self._prd_loss()
+            if prd_used:
+                prd_term = options.prd_weight * prd_loss
+        total = loss if prd_term is None else loss + prd_term
+        if not bool(torch.isfinite(total)):  # nothing is stepped; the loop stops the run
+            return {"loss": math.nan, "psnr": math.nan}
+        self.optimizer.zero_grad(set_to_none=True)
+        self.camera_optimizer.zero_grad(set_to_none=True)
+        if prd_term is not None and options.lens_from_prd:
+            # The photometric loss trains the poses and offsets; the lens learns from
+            # the correspondences alone.
+            loss.backward()
+            for group in ("intrinsics", "distortion"):
+                for p in camera.parameter_groups()[group]:
+                    p.grad = None
+            prd_term.backward()
+        else:
+            total.backward()
+        self.optimizer.step()
+        if len(groups) > 1:
+            self._camera_step()
+        if use_prd:
+            # The distance is cheap next to a NeRF step: the camera takes a few more
+            # steps on it alone (a bundle adjustment running beside the NeRF).
+            for _ in range(PRD_EXTRA_STEPS):
+                prd_loss, used = self._prd_loss()
+                if used:
+                    self.camera_optimizer.zero_grad(set_to_none=True)
+                    (options.prd_weight * prd_loss).backward()
+                    self._camera_step()
+        return {
+            "loss": float(total.detach()),
+            "psnr": float(psnr(mse_final.detach())),
+            "stage": self.curriculum.stage(_tick(fraction)),
+            "prd": prd_used,
+        }
+
+    def _prd_loss(self):
+        return _prd_loss(self.prd_module, self.camera, self.matches, self.threshold,
+                         self.generator)  # fmt: skip
+
+    def curve_point(self, step: int, fraction: float, recent_psnr) -> dict:
+        point = {"stage": self.curriculum.stage(_tick(fraction))}
+        if recent_psnr is not None:
+            point["train_psnr_recent"] = recent_psnr
+        if len(self.matches):
+            with torch.no_grad():
+                d = _prd_values(self.prd_module, self.camera, self.matches, self.probe_matches)
+            point["prd_px_median"] = (
+                float(torch.nanmedian(d)) if bool(torch.isfinite(d).any()) else None
+            )
+        if self.truth is not None:
+            height, width = self.images.shape[1:3]
+            point.update(calibration_report(self.camera, self.truth, self.train_true, height,
+                                            width, stride=8))  # fmt: skip
+        return point
+
+    def grid_density(self, points: torch.Tensor) -> torch.Tensor:
+        return _density_fn(self.coarse)(points)
+
+    def parameters(self):
+        return [*_parameters(self.coarse, self.fine), *self.camera.parameters()]
+
+    def state_dict(self) -> dict:
+        return {
+            "coarse": self.coarse.state_dict(),
+            "fine": self.fine.state_dict() if self.fine is not None else None,
+            "camera": self.camera.state_dict(),
+            "camera_shape": self.camera_shape,
+            "optimizer": self.optimizer.state_dict(),
+            "camera_optimizer": self.camera_optimizer.state_dict(),
+            "scene_frame": {"centre": self.frame.centre.tolist(), "scale": self.frame.scale},
+            "grid": self.grid.state_dict() if self.grid is not None else None,
+            "stages": list(self.options.stages),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.coarse.load_state_dict(state["coarse"])
+        if self.fine is not None and state.get("fine") is not None:
+            self.fine.load_state_dict(state["fine"])
+        self.camera.load_state_dict(state["camera"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.camera_optimizer.load_state_dict(state["camera_optimizer"])
+        if self.grid is not None and state.get("grid"):
+            self.grid = OccupancyGrid.from_state(state["grid"], self.device)
+            self.fields = _fields(self.coarse, self.fine, self.grid)
+
+
 def train(options: SCTrainOptions) -> dict:
     """Train NeRF and camera together; returns the metrics written to ``OUT/metrics.json``."""
-    from tqdm import tqdm
-
     if options.init not in ("given", "self"):
         raise ValueError(f"--init must be 'given' or 'self', got {options.init!r}")
     unknown = set(options.stages) - set(STAGE_CHOICES)
@@ -357,11 +472,19 @@ def train(options: SCTrainOptions) -> dict:
         preset = preset.replace(iterations=int(options.iterations))
     data_dir, out = Path(options.data), Path(options.out)
     device = pick_device(options.device)
+    # Made first: it refuses another run's checkpoint before SIFT runs or anything is written.
+    loop = TrainingLoop(
+        LoopSettings(
+            identity=RunIdentity("scnerf", preset, data_dir, same={"init": options.init}),
+            steps=preset.iterations, max_minutes=options.max_minutes,
+            checkpoint=out / CHECKPOINT, resume=options.resume, device=device,
+            progress=options.progress, curve_every_s=options.curve_every_s,
+            checkpoint_every_s=options.checkpoint_every_s,
+        )
+    )  # fmt: skip
     torch.manual_seed(options.seed)
     generator = torch.Generator(device=device).manual_seed(options.seed)
     camera_module = impl.load("scnerf.camera")
-    prd_module = impl.load("scnerf.prd")
-    model_module = impl.load("nerf.model")
     curriculum = _curriculum(options)
 
     train_data = load_blender(data_dir, "train")
@@ -380,7 +503,6 @@ def train(options: SCTrainOptions) -> dict:
         options.grid_size,
     ).to(device)  # fmt: skip
     coarse, fine = build_models(preset, device)
-    optimizer = torch.optim.Adam(_parameters(coarse, fine), lr=preset.lr)
     centre, half_size = scene_cube(
         torch.as_tensor(c2w0, dtype=torch.float32), train_data.far, train_data.near, K0,
         (width, height),
@@ -388,196 +510,24 @@ def train(options: SCTrainOptions) -> dict:
     if options.init == "self":
         centre = torch.tensor([0.0, 0.0, -0.5 * (train_data.near + train_data.far)])
     frame = SceneFrame(centre, half_size)
-    cam_optimizer = camera_optimizer(camera, float(K0[0, 0]), half_size)
     grid = None
     if preset.occupancy_grid:
         grid = OccupancyGrid(torch.zeros(3), 1.0, preset.grid_resolution, device=device)
         grid.use_density = False
 
     out.mkdir(parents=True, exist_ok=True)
-    checkpoint_path = out / CHECKPOINT
     matches = load_or_find(
         out / "correspondences.npz", train_data.images.numpy(), c2w0, **options.matching
     )
-    diagonal = math.hypot(height, width)
-    threshold = options.prd_threshold_px or 0.03 * diagonal
-
-    step, elapsed, curve = 0, 0.0, []
-    budget_s = None if options.max_minutes is None else 60.0 * options.max_minutes
-    if options.resume and checkpoint_path.is_file():
-        state = load_checkpoint(checkpoint_path, device)
-        if state.get("kind") != "scnerf" or state["preset"]["name"] != preset.name:
-            raise TrainingError(
-                f"{checkpoint_path} is not an scnerf checkpoint of --preset {preset.name}"
-            )
-        coarse.load_state_dict(state["coarse"])
-        if fine is not None and state.get("fine") is not None:
-            fine.load_state_dict(state["fine"])
-        camera.load_state_dict(state["camera"])
-        optimizer.load_state_dict(state["optimizer"])
-        cam_optimizer.load_state_dict(state["camera_optimizer"])
-        if grid is not None and state.get("grid"):
-            grid = OccupancyGrid.from_state(state["grid"], device)
-        generator.set_state(state["generator"].to(generator.get_state().device))
-        step, elapsed, curve = state["step"], state["seconds"], state["curve"]
-        if state.get("budget_s") is not None and options.max_minutes is None:
-            budget_s = state["budget_s"]
-    total_steps = preset.iterations
-
-    def progress() -> float:
-        return elapsed / budget_s if budget_s is not None else step / max(total_steps, 1)
-
-    def tick() -> int:
-        return min(int(1000 * progress()), 1000)
-
-    def checkpoint_state() -> dict:
-        return {
-            "kind": "scnerf",
-            "preset": {**preset.__dict__, "skips": list(preset.skips)},
-            "coarse": coarse.state_dict(),
-            "fine": fine.state_dict() if fine is not None else None,
-            "camera": camera.state_dict(),
-            "camera_shape": [height, width, n_train, options.grid_size],
-            "optimizer": optimizer.state_dict(),
-            "camera_optimizer": cam_optimizer.state_dict(),
-            "scene_frame": {"centre": frame.centre.tolist(), "scale": frame.scale},
-            "grid": grid.state_dict() if grid is not None else None,
-            "step": step,
-            "seconds": elapsed,
-            "budget_s": budget_s,
-            "curve": curve,
-            "generator": generator.get_state(),
-            "init": options.init,
-            "stages": list(options.stages),
-            "data": str(data_dir.resolve()),
-            "implementation": impl.implementation(),
-        }
-
-    images = train_data.images.to(device)
-    fields = _fields(coarse, fine, grid)
-    train_true = truth.poses(train_data.file_paths) if truth is not None else None
-    probe_gen = torch.Generator().manual_seed(options.seed + 7)
-    probe_matches = torch.randperm(len(matches), generator=probe_gen)[:2000].numpy()
-
-    recent: list[float] = []
-
-    def record_curve() -> None:
-        if not _all_finite((coarse, fine, camera)):
-            raise TrainingError(f"training diverged at step {step}: parameters are not finite")
-        point = {"seconds": elapsed, "step": step, "stage": curriculum.stage(tick())}
-        if recent:
-            point["train_psnr_recent"] = float(np.mean(recent))
-        if len(matches):
-            with torch.no_grad():
-                d = _prd_values(prd_module, camera, matches, probe_matches)
-            point["prd_px_median"] = (
-                float(torch.nanmedian(d)) if bool(torch.isfinite(d).any()) else None
-            )
-        if truth is not None:
-            point.update(calibration_report(camera, truth, train_true, height, width, stride=8))
-        curve.append(point)
-
-    if step == 0 and not curve:
-        record_curve()
-    bar = tqdm(
-        total=int(budget_s) if budget_s is not None else total_steps,
-        initial=int(elapsed) if budget_s is not None else step,
-        unit="s" if budget_s is not None else "it",
-        desc=f"scnerf {preset.name}",
-        disable=not options.progress,
-        dynamic_ncols=True,
-    )
-    last_curve, last_checkpoint = elapsed, elapsed
-    n_pixels = height * width
-    try:
-        while (elapsed < budget_s) if budget_s is not None else (step < total_steps):
-            started = time.perf_counter()
-            groups = curriculum.groups(tick())
-            _set_trainable(camera, groups)
-            fraction = progress()
-            for group in optimizer.param_groups:
-                group["lr"] = _lr(preset, fraction)
-            for group in cam_optimizer.param_groups:
-                group["lr"] = group["initial_lr"] * 0.1 ** min(max(fraction, 0.0), 1.0)
-            flat = torch.randint(
-                n_train * n_pixels, (preset.batch_rays,), generator=generator, device=device
-            )
-            image_idx = flat // n_pixels
-            pixel = flat % n_pixels
-            rows, columns = pixel // width, pixel % width
-            pixels = torch.stack([columns, rows], dim=-1).float() + 0.5
-            target = images[image_idx, rows, columns]
-            rays_o, rays_d = frame(*camera(image_idx, pixels))
-            out_rays = model_module.render_rays(
-                fields[0], fields[1], rays_o, rays_d, train_data.near, train_data.far,
-                preset.n_coarse, preset.n_fine, perturb=True, white_background=True,
-                generator=generator,
-            )  # fmt: skip
-            loss_rgb = torch.mean((out_rays["coarse"]["rgb"] - target) ** 2)
-            final = out_rays.get("fine") or out_rays["coarse"]
-            mse_final = torch.mean((final["rgb"] - target) ** 2)
-            loss = loss_rgb + (mse_final if out_rays.get("fine") is not None else 0.0)
-            prd_used, prd_term = 0, None
-            if "prd" in groups and len(matches):
-                prd_loss, prd_used = _prd_loss(prd_module, camera, matches, threshold, generator)
-                if prd_used:
-                    prd_term = options.prd_weight * prd_loss
-            total = loss if prd_term is None else loss + prd_term
-            if not bool(torch.isfinite(total)):
-                raise TrainingError(f"training diverged at step {step}: the loss is not finite")
-            optimizer.zero_grad(set_to_none=True)
-            cam_optimizer.zero_grad(set_to_none=True)
-            if prd_term is not None and options.lens_from_prd:
-                # The photometric loss trains the poses and offsets; the lens learns from
-                # the correspondences alone.
-                loss.backward()
-                for group in ("intrinsics", "distortion"):
-                    for p in camera.parameter_groups()[group]:
-                        p.grad = None
-                prd_term.backward()
-            else:
-                total.backward()
-            optimizer.step()
-            if len(groups) > 1:
-                cam_optimizer.step()
-                if options.fix_aspect_ratio:
-                    _tie_focal_lengths(camera)
-            if "prd" in groups and len(matches):
-                # The distance is cheap next to a NeRF step: the camera takes a few more
-                # steps on it alone (a bundle adjustment running beside the NeRF).
-                for _ in range(PRD_EXTRA_STEPS):
-                    prd_loss, used = _prd_loss(prd_module, camera, matches, threshold, generator)
-                    if used:
-                        cam_optimizer.zero_grad(set_to_none=True)
-                        (options.prd_weight * prd_loss).backward()
-                        cam_optimizer.step()
-                        if options.fix_aspect_ratio:
-                            _tie_focal_lengths(camera)
-            step += 1
-            if grid is not None and step % 16 == 0:
-                grid.use_density = progress() >= preset.grid_warmup
-                cells = max(int(grid.hull.sum()), 1)
-                grid.refresh(
-                    _density_fn(coarse), fraction=min(1.0, MAX_PROBES / cells), generator=generator
-                )
-            elapsed += time.perf_counter() - started
-            recent.append(float(psnr(mse_final.detach())))
-            recent = recent[-50:]
-            bar.set_postfix(
-                stage=curriculum.stage(tick()), psnr=f"{np.mean(recent):.2f}", prd=prd_used
-            )
-            bar.update((int(elapsed) - bar.n) if budget_s is not None else 1)
-            if elapsed - last_curve >= options.curve_every_s:
-                record_curve()
-                last_curve = elapsed
-            if elapsed - last_checkpoint >= options.checkpoint_every_s:
-                save_checkpoint(checkpoint_path, checkpoint_state())
-                last_checkpoint = elapsed
-    finally:
-        bar.close()
-    record_curve()
-    save_checkpoint(checkpoint_path, checkpoint_state())
+    threshold = options.prd_threshold_px or 0.03 * math.hypot(height, width)
+    method = SCNeRFMethod(options, preset, curriculum, camera, coarse, fine, grid, frame,
+                          train_data, float(K0[0, 0]), matches, threshold, generator,
+                          truth)  # fmt: skip
+    colours = method.images.reshape(-1, 3)
+    constant = psnr(torch.mean((colours - colours.mean(0)) ** 2))  # a constant colour's PSNR
+    result = loop.run(method, generator, constant)
     _set_trainable(camera, frozenset())
+    curve = result.curve
 
     metrics = {
         "kind": "scnerf",
@@ -590,50 +540,93 @@ def train(options: SCTrainOptions) -> dict:
         "implementation": impl.implementation(),
         "data": str(options.data),
         "device": str(device),
-        "iterations": step,
-        "seconds": elapsed,
-        "iterations_per_second": step / max(elapsed, 1e-9),
+        "iterations": result.step,
+        "seconds": result.seconds,
+        "iterations_per_second": result.step / max(result.seconds, 1e-9),
         "correspondences": {**matches.summary(), "threshold_px": threshold},
         "curve": curve,
         "checkpoint": CHECKPOINT,
+        "timers": result.timers,
     }
+    if result.note:
+        metrics["note"] = result.note
     if len(matches):
         with torch.no_grad():
-            d = _prd_values(prd_module, camera, matches)
+            d = _prd_values(method.prd_module, camera, matches)
         finite = d[torch.isfinite(d)]
         metrics["prd_px_median"] = float(finite.median()) if len(finite) else None
         metrics["correspondences"]["used_final"] = int((finite < threshold).sum())
-    learned = learned_state(camera)
-    reference_train = train_true if train_true is not None else train_data.c2w.double().numpy()
     if truth is not None:
-        metrics["camera"] = calibration_report(camera, truth, train_true, height, width, stride=1)
+        metrics["camera"] = calibration_report(camera, truth, method.train_true, height, width,
+                                               stride=1)  # fmt: skip
         metrics["camera_start"] = curve[0] if curve else None
-    similarity = align_poses(learned["c2w"], reference_train)
-    test_reference = (
-        truth.poses(test_data.file_paths) if truth is not None else test_data.c2w.double().numpy()
-    )
-    test_c2w = map_poses(similarity.inverse(), test_reference)
-    write_camera_json(out / "camera.json", camera, data_dir, learned, test_c2w, train_data)
+    test_c2w = test_poses(camera, train_data, test_data, truth)
+    write_camera_json(out / "camera.json", camera, data_dir, learned_state(camera), test_c2w,
+                      train_data)  # fmt: skip
     if options.evaluate:
-        test_camera = _test_camera(camera_module, camera, test_c2w)
-        rays_o, rays_d = frame(*_image_rays(test_camera, len(test_data), height, width, device))
-        views = Views(
-            rays_o=rays_o, rays_d=rays_d, rgb=test_data.images.to(device),
-            alphas=test_data.alphas, c2w=torch.as_tensor(test_c2w, dtype=torch.float32),
-            K=camera.intrinsics().detach().cpu(), height=height, width=width,
-            near=train_data.near, far=train_data.far,
-            names=[Path(p).stem for p in test_data.file_paths],
-        )  # fmt: skip
+        views = held_out_views(camera_module, camera, frame, test_c2w, test_data, train_data)
         renders = write_renders(
-            out, views.evenly(options.eval_views), coarse, fine, grid, preset, orbit=False,
-            progress=options.progress,
+            out, views.evenly(options.eval_views), coarse, fine, method.grid, preset,
+            orbit=False, progress=options.progress,
         )  # fmt: skip
         metrics.update(renders)
-        metrics.update(
-            _train_scores(model_module, camera, frame, fields, images, train_data, preset, options)
-        )
+        scores = _train_scores(method.model_module, camera, frame, method.fields, method.images,
+                               train_data, preset, options)  # fmt: skip
+        metrics.update(scores)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
+
+
+# --- the held-out views -------------------------------------------------------------------
+
+
+def test_poses(camera, train_data, test_data, truth) -> np.ndarray:
+    """The held-out views' poses in the learned frame: their reference poses (the truth
+    when known, else the initial transforms) carried by the inverse of the similarity that
+    aligns the learned training poses to the reference ones."""
+    learned = learned_state(camera)
+    if truth is not None:
+        reference_train = truth.poses(train_data.file_paths)
+        reference_test = truth.poses(test_data.file_paths)
+    else:
+        reference_train = train_data.c2w.double().numpy()
+        reference_test = test_data.c2w.double().numpy()
+    similarity = align_poses(learned["c2w"], reference_train)
+    return map_poses(similarity.inverse(), reference_test)
+
+
+def held_out_views(camera_module, camera, frame, test_c2w, test_data, train_data) -> Views:
+    """The held-out views with the rays of the learned camera (intrinsics, distortion and
+    offsets) at the poses ``test_c2w``, in the NeRF's frame."""
+    height, width, device = train_data.height, train_data.width, camera.K0.device
+    test_camera = _test_camera(camera_module, camera, test_c2w)
+    rays_o, rays_d = frame(*_image_rays(test_camera, len(test_data), height, width, device))
+    return Views(
+        rays_o=rays_o, rays_d=rays_d, rgb=test_data.images.to(device),
+        alphas=test_data.alphas, c2w=torch.as_tensor(test_c2w, dtype=torch.float32),
+        K=camera.intrinsics().detach().cpu(), height=height, width=width,
+        near=train_data.near, far=train_data.far,
+        names=[Path(p).stem for p in test_data.file_paths],
+    )  # fmt: skip
+
+
+def checkpoint_test_views(state: dict, data_dir: Path, device) -> Views:
+    """The held-out views of ``data_dir`` as a self-calibration checkpoint's run scored
+    them (``course nerf render`` of such a checkpoint): its learned camera, rebuilt."""
+    camera_module = impl.load("scnerf.camera")
+    height, width, n_images, grid_size = (int(v) for v in state["camera_shape"])
+    camera = camera_module.SelfCalibratingCamera(
+        height, width, state["camera"]["K0"].float().cpu(), torch.eye(4).repeat(n_images, 1, 1),
+        (0.0, 0.0), grid_size,
+    ).to(device)  # fmt: skip
+    camera.load_state_dict(state["camera"])  # the start and the residuals learned from it
+    frame = SceneFrame(torch.tensor(state["scene_frame"]["centre"], dtype=torch.float32),
+                       float(state["scene_frame"]["scale"]))  # fmt: skip
+    train_data = load_blender(data_dir, "train")
+    test_data = load_blender(data_dir, "test")
+    truth = load_calibration_ground_truth(data_dir)
+    test_c2w = test_poses(camera, train_data, test_data, truth)
+    return held_out_views(camera_module, camera, frame, test_c2w, test_data, train_data)
 
 
 @torch.no_grad()
@@ -699,42 +692,11 @@ def write_camera_json(
     temporary.replace(path)
 
 
-def run(args) -> int:
-    """``course scnerf train``: the command line's glue."""
-    if not Path(args.data).is_dir():
-        raise ValueError(f"{args.data}: dataset folder does not exist")
-    stages = tuple(s for s in args.stages.split(",") if s and s != "none")
-    try:
-        schedule = tuple(float(s) for s in args.schedule.split(","))
-    except ValueError:
-        raise ValueError(f"--schedule needs three fractions, got {args.schedule!r}") from None
-    options = SCTrainOptions(
-        data=Path(args.data), out=Path(args.out), init=args.init, stages=stages,
-        schedule=schedule, preset=args.preset, max_minutes=args.max_minutes,
-        iterations=args.iterations, resume=args.resume, seed=args.seed,
-        fix_aspect_ratio=args.fix_aspect_ratio,
-    )  # fmt: skip
-    try:
-        metrics = train(options)
-    except TrainingError as error:
-        raise ValueError(str(error)) from None
-    nan = float("nan")
-    line = (
-        f"trained {metrics['iterations']} steps in {metrics['seconds']:.0f} s: test PSNR "
-        f"{metrics.get('test_psnr', nan):.2f} dB, SSIM {metrics.get('test_ssim', nan):.3f}"
-    )
-    if "camera" in metrics:
-        c = metrics["camera"]
-        line += (
-            f"; pixel rays {c['pixel_ray_error_px']:.2f} px, focal "
-            f"{100 * c['focal_error_x']:+.2f}% (x) {100 * c['focal_error_y']:+.2f}% (y), "
-            "principal point "
-            f"{c['principal_point_error_px']:.2f} px, rotations {c['rotation_deg_median']:.2f} deg"
-        )
-    print(line)
-    out = args.out
-    print(f"wrote {out}/camera.json, {out}/metrics.json, {out}/test/ and {out}/{CHECKPOINT}")
-    return 0
-
-
-__all__ = ["MATCH_DEFAULTS", "SCTrainOptions", "run", "train", "write_camera_json"]
+__all__ = [
+    "DEFAULT_SCHEDULE",
+    "MATCH_DEFAULTS",
+    "STAGE_CHOICES",
+    "SCTrainOptions",
+    "train",
+    "write_camera_json",
+]

@@ -48,12 +48,11 @@ from images, ``transforms_*.json`` when the images are gone, ...); nothing else 
 ``OUT`` is touched. A write that fails (a full disk) names its file. When it fails, what
 it created goes: ``OUT`` itself (and the parents it made) when it did not exist before,
 else the entries of ``OUT`` that were not there before (the staging folder among them).
-:func:`run` is the command: the same, then a summary.
+``course.commands.sfm`` is the command: the same, then :func:`summary_lines`.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -69,7 +68,7 @@ import numpy as np
 
 from course import impl
 from course.data.colmap_io import write_colmap_text, write_ply
-from course.data.features import CONTRAST_THRESHOLD, find_images, match_images
+from course.data.features import find_images, match_images
 from course.data.nerf_export import write_transforms
 from course.data.sfm_dataset import (
     DatasetFormatError,
@@ -80,6 +79,7 @@ from course.data.sfm_dataset import (
 )
 from course.data.sfm_truth import load_sfm_ground_truth
 from course.engine.match_noise import match_noise, thresholds
+from course.engine.sfm_options import SfMOptions  # the settings, written once
 from course.evaluation.alignment import reconstruction_accuracy
 from course.provided.reconstruction import Reconstruction
 
@@ -95,42 +95,6 @@ OUTPUTS = (
     "matching",
 )
 STAGING_PREFIX = ".course-sfm-"
-
-
-@dataclasses.dataclass(frozen=True)
-class SfMOptions:
-    """The settings of ``course sfm`` (its command-line options), with their defaults.
-
-    Attributes:
-        ransac_threshold_px: RANSAC's Sampson threshold for F; None: 3 times the matches'
-            noise, measured on the data (``course.engine.match_noise``).
-        reprojection_threshold_px: PnP RANSAC's threshold and the largest reprojection
-            error an observation keeps; None: 4 times the measured noise.
-        min_angle_deg: points whose widest triangulation angle is smaller are dropped.
-        ratio, max_features, contrast_threshold: the matching of ``--from-images``
-            (``course.data.features``): Lowe's ratio, the most keypoints an image
-            keeps (0: all), SIFT's contrast threshold.
-    """
-
-    ransac_threshold_px: float | None = None
-    reprojection_threshold_px: float | None = None
-    min_angle_deg: float = 1.5
-    ratio: float = 0.8
-    max_features: int = 0
-    contrast_threshold: float = CONTRAST_THRESHOLD
-
-    def __post_init__(self) -> None:
-        for name in ("ransac_threshold_px", "reprojection_threshold_px", "min_angle_deg",
-                     "contrast_threshold"):  # fmt: skip
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {value}")
-        if not 0 < self.ratio <= 1:
-            raise ValueError(f"ratio must be in (0, 1], got {self.ratio}")
-        if not 0 < self.contrast_threshold < 1:
-            raise ValueError(f"contrast_threshold must be in (0, 1), got {self.contrast_threshold}")
-        if isinstance(self.max_features, bool) or self.max_features < 0:
-            raise ValueError(f"max_features must be an integer >= 0, got {self.max_features}")
 
 
 def pipeline_thresholds(dataset, options: SfMOptions, seed: int = 0) -> dict:
@@ -163,25 +127,6 @@ def pipeline_thresholds(dataset, options: SfMOptions, seed: int = 0) -> dict:
             "reprojection_threshold_px": options.reprojection_threshold_px,
         },
     }
-
-
-def run(args: argparse.Namespace) -> int:
-    """``course sfm``: :func:`reconstruct_dataset`, then print what it found and wrote."""
-    given = {
-        "ransac_threshold_px": args.ransac_threshold,
-        "reprojection_threshold_px": args.reprojection_threshold,
-        "min_angle_deg": args.min_angle,
-        "ratio": args.ratio,
-        "max_features": args.max_features,
-        "contrast_threshold": args.contrast_threshold,
-    }
-    options = SfMOptions(**{k: v for k, v in given.items() if v is not None})
-    report = reconstruct_dataset(
-        args.data_dir, args.out, from_images=args.from_images, seed=args.seed, options=options
-    )
-    for line in summary_lines(report, Path(args.out)):
-        print(line)
-    return 0
 
 
 def reconstruct_dataset(

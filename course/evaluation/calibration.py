@@ -1,6 +1,6 @@
 """How good a learned camera is: ground truth, pose alignment and camera errors.
 
-A self-calibration dataset (see ``COURSE_SPEC.md``) may carry ``ground_truth.json``: the
+A self-calibration dataset (``docs/formats.md``) may carry ``ground_truth.json``: the
 layout of ``transforms_*.json`` with the true ``fl_x, fl_y, cx, cy, k1, k2`` and, in
 ``frames``, the true ``transform_matrix`` of every image (``file_path`` names it,
 ``split`` says train or test). This module reads it and measures a learned camera

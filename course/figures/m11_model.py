@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from . import Section, Table
-from .nerf_model import trained_nerf
+from .nerf_model import quality_note, trained_nerf
 
 TITLE = "Module 11: the NeRF model, trained"
 # The context.results entries this module makes for later ones.
@@ -103,14 +103,19 @@ def render(context) -> Section:
         else "loaded from the cache (`nerf/cache.json` matched: same implementation, code, "
         "preset, budget and data), not trained again"
     )
+    paragraphs = [
+        f"The NeRF ({metrics['preset']} preset, {metrics['iterations']} steps of training "
+        f"in {metrics['seconds']:.0f} s) was {source}. "
+        f"Its checkpoint, test renders and metrics are in `{nerf.folder.name}/`; delete that "
+        "folder to train again, or train longer with "
+        "`course nerf train --data data_synthetic/nerf_scene --out runs/nerf`.",
+    ]
+    note = quality_note(metrics, nerf.key)
+    if note:
+        paragraphs.append(note)
     return Section(
         TITLE,
-        [
-            f"The NeRF ({metrics['preset']} preset, {nerf.key['max_minutes']:g} minutes of "
-            f"training) was {source}. Its checkpoint, test renders and metrics are in "
-            f"`{nerf.folder.name}/`; delete that folder to train again, or train longer with "
-            "`course nerf train --data data_synthetic/nerf_scene --out runs/nerf`.",
-        ],
+        paragraphs,
         [summary, per_view],
         [
             (curve, "Test PSNR against training time"),

@@ -26,7 +26,7 @@ import numpy as np
 from data_synthetic import SCNERF_FORWARD_DIR, SCNERF_OBJECT_DIR
 
 from . import Section, Table
-from .scnerf_model import FOLDER, start_camera, trained_scnerf
+from .scnerf_model import FOLDER, quality_note, start_camera, trained_scnerf
 
 TITLE = "Module 12: the self-calibrating camera"
 # The context.results entries this module makes for later ones.
@@ -332,7 +332,8 @@ def render(context) -> Section:
         ["camera", "pixel rays (px)", "focal x (%)", "focal y (%)", "principal point (px)",
          "k1", "k2", "rotation (deg)"],
         [_errors_row("start (transforms_train.json)", reports["start"]),
-         _errors_row(f"learned ({full.key['max_minutes']:g} min, all stages)", reports["learned"]),
+         _errors_row(f"learned ({full.metrics['iterations']} steps, all stages)",
+                     reports["learned"]),
          ["truth (ground_truth.json)", 0.0, 0.0, 0.0, 0.0, float(k_true[0]), float(k_true[1]),
           0.0]],
         "The camera against the truth: median pixel-ray error over every pixel (after the "
@@ -358,12 +359,13 @@ def render(context) -> Section:
         TITLE,
         [
             f"The self-calibrating NeRF (`{metrics['preset']}` preset, "
-            f"{full.key['max_minutes']:g} minutes, {metrics['iterations']} steps, every stage "
-            f"of the curriculum) on `{data_dir.name}` was {source}. It started from the camera "
-            "of `transforms_train.json` (focal 9 % long, principal point at the centre, no "
-            "distortion, poses 1 to 2 degrees off) and is scored against `ground_truth.json`. "
-            "Train it longer with `course scnerf train --data data_synthetic/scnerf_forward "
-            "--out runs/scnerf --max-minutes 10`.",
+            f"{metrics['iterations']} steps in {metrics['seconds']:.0f} s of training, every "
+            f"stage of the curriculum) on `{data_dir.name}` was {source}. It started from the "
+            "camera of `transforms_train.json` (focal 9 % long, principal point at the centre, "
+            "no distortion, poses 1 to 2 degrees off) and is scored against "
+            "`ground_truth.json`. Train it longer with `course scnerf train --data "
+            "data_synthetic/scnerf_forward --out runs/scnerf --max-minutes 10`.",
+            *filter(None, [quality_note(full)]),
             (
                 f"The focal-depth valley was loaded from `{FOLDER}/{VALLEY_CACHE}` (it took "
                 f"{valley_seconds:.1f} s; "

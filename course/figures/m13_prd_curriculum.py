@@ -22,7 +22,14 @@ import numpy as np
 
 from .. import impl
 from . import Section, Table
-from .scnerf_model import CORRESPONDENCES, RUNS, start_camera, trained_scnerf, true_camera
+from .scnerf_model import (
+    CORRESPONDENCES,
+    RUNS,
+    quality_note,
+    start_camera,
+    trained_scnerf,
+    true_camera,
+)
 
 TITLE = "Module 13: the projected ray distance and the curriculum"
 # The context.results entries this module makes for later ones.
@@ -40,23 +47,15 @@ def _values(curve: list[dict], key: str, scale: float = 1.0) -> np.ndarray:
     return np.array([math.nan if p.get(key) is None else scale * p[key] for p in curve])
 
 
-def stage_steps(metrics: dict, budget_s: float) -> dict[str, float]:
-    """The step at which each stage of the run's curriculum started.
-
-    The trainer counts the curriculum in thousandths of its time budget; the curve records
-    (seconds, step) pairs, so a stage's start in steps is interpolated between them.
-    """
-    curve = metrics["curve"]
-    seconds, steps = _values(curve, "seconds"), _values(curve, "step")
-    return {
-        stage: float(np.interp(start / 1000 * budget_s, seconds, steps))
-        for stage, start in metrics["curriculum"].items()
-    }
+def stage_steps(metrics: dict, steps: int) -> dict[str, float]:
+    """The step at which each stage of the run's curriculum started: the trainer counts
+    the curriculum in thousandths of its budget of ``steps`` steps."""
+    return {stage: start / 1000 * steps for stage, start in metrics["curriculum"].items()}
 
 
 def curve_figure(runs: dict):
     """Pixel-ray error, focal error and median PRD against the steps (name -> (metrics,
-    budget in seconds)); the stages of the last run are marked, and the steps shown are
+    budget in steps)); the stages of the last run are marked, and the steps shown are
     its own (a run with the camera frozen is faster a step, and its errors flat)."""
     figure, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     rows = [
@@ -78,17 +77,19 @@ def curve_figure(runs: dict):
     axes[1].axhline(0.0, color="k", lw=0.8)
     axes[0].set_yscale("log")
     axes[2].set_yscale("log")
-    name, (metrics, budget_s) = list(runs.items())[-1]
+    name, (metrics, steps) = list(runs.items())[-1]
     last = max(float(metrics["curve"][-1]["step"]), 1.0)
     axes[-1].set_xlim(-0.02 * last, 1.02 * last)
-    for stage, begin in stage_steps(metrics, budget_s).items():
+    for stage, begin in stage_steps(metrics, steps).items():
         for ax in axes:
             ax.axvline(begin, color="tab:red", lw=0.8, ls=":")
         axes[0].text(begin, 0.97, f" {stage}", transform=axes[0].get_xaxis_transform(),
                      rotation=90, ha="left", va="top", color="tab:red", fontsize=9)  # fmt: skip
     axes[0].legend(loc="lower left", fontsize=8)
     axes[1].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel(f"training step ({name} run)")
+    seconds = metrics.get("seconds")
+    took = f": {int(last)} steps in {seconds:.0f} s of training" if seconds is not None else ""
+    axes[-1].set_xlabel(f"training step ({name} run{took})")
     figure.suptitle("The camera's errors during training, and the curriculum's stages", y=1.0)
     figure.tight_layout()
     return figure
@@ -200,17 +201,18 @@ def ablation_table(runs: dict) -> Table:
         rows.append(
             [RUN_LABELS.get(name, name), cell(m, "train_psnr"), cell(m, "train_ssim"),
              cell(m, "test_psnr"), cell(m, "test_ssim"), cell(m, "prd_px_median"),
-             *_camera_cells(m.get("camera")), m["iterations"]]
+             *_camera_cells(m.get("camera")), m["iterations"], cell(m, "seconds")]
         )  # fmt: skip
     first = next(iter(runs.values()))
+    budgets = " and ".join(f"{run.key['steps']} steps ({name})" for name, run in runs.items())
     return Table(
         ["run", "train PSNR (dB)", "train SSIM", "test PSNR (dB)", "test SSIM", "PRD (px)",
          "pixel rays (px)", "fx (%)", "fy (%)", "principal point (px)", "k1", "rotation (deg)",
-         "steps"],
+         "steps", "seconds"],
         rows,
-        f"The ablation of this report: {first.key['max_minutes']:g} minutes a run, "
-        f"{first.key['preset']} preset, {len(first.test_views)} test views and as many "
-        "training views scored; PRD is the median over the correspondences",
+        f"The ablation of this report: {budgets}, {first.key['preset']} preset, "
+        f"{len(first.test_views)} test views and as many training views scored; PRD is the "
+        "median over the correspondences, seconds the measured training time",
     )  # fmt: skip
 
 
@@ -251,9 +253,8 @@ def render(context) -> Section:
 
     runs = {name: trained_scnerf(context, name) for name in RUNS}
     full = runs["full"]
-    budget = {name: 60.0 * run.key["max_minutes"] for name, run in runs.items()}
     curve = context.save(
-        curve_figure({name: (run.metrics, budget[name]) for name, run in runs.items()}),
+        curve_figure({name: (run.metrics, run.key["steps"]) for name, run in runs.items()}),
         "13_camera_errors.png",
     )
 
@@ -288,10 +289,14 @@ def render(context) -> Section:
             "Both runs were loaded from the cache (`scnerf/*/cache.json` matched: same "
             "implementation, code, preset, budget and data), not trained again."
         )
+    paragraphs += [note for note in map(quality_note, runs.values()) if note]
     starts = full.metrics["curriculum"]
+    at = stage_steps(full.metrics, full.key["steps"])
     paragraphs.append(
-        "The curriculum of the full run, in thousandths of its time budget: "
-        + ", ".join(f"`{stage}` from {start}" for stage, start in starts.items())
+        f"The curriculum of the full run, in thousandths of its {full.key['steps']} steps: "
+        + ", ".join(
+            f"`{stage}` from {start} (step {at[stage]:.0f})" for stage, start in starts.items()
+        )
         + ". Before `camera` starts only the NeRF trains; the projected ray distance (PRD) "
         "joins the loss last."
     )

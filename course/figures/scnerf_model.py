@@ -7,19 +7,25 @@ Two runs of ``course.engine.scnerf_train`` on the bundled forward-facing scene
 - ``frozen``: the NeRF alone on that camera (``stages=()``), the ablation's first row;
 - ``full``: every stage of the curriculum (``camera``, ``distortion``, ``prd``).
 
-Each trains for :data:`SCNERF_MINUTES` on the ``cpu`` preset into ``OUT/scnerf/<run>/``
+Each trains for its :data:`SCNERF_STEPS` on the ``cpu`` preset into ``OUT/scnerf/<run>/``
 (the checkpoint, ``metrics.json`` with the curve of camera errors, ``camera.json``, the
 test renders and the correspondences). Beside them ``cache.json`` records what made them:
 the implementation (``course`` or ``solutions``), a hash of its ``scnerf/`` and ``nerf/``
-exercise files, a hash of the trainer's files, the preset, the budget, the evaluation and
-a hash of the dataset's transforms and ground truth. A later ``course figures`` whose key
-is the same loads them instead of training again; any difference retrains that run.
+exercise files, a hash of the trainer's files, the preset, the budget in steps, the
+evaluation and a hash of the dataset's transforms and ground truth. A later ``course
+figures`` whose key is the same, and whose ``metrics.json`` says that the run made its whole
+budget, loads them instead of training again; any difference, or a run that stopped short,
+retrains that run.
 
-The budget keeps the two runs and their evaluation to about 3.5 minutes on a 2-core
-laptop, so that the whole ``make demo`` stays under 10 minutes. The environment variables
-``COURSE_SCNERF_MINUTES`` and ``COURSE_SCNERF_PRESET`` override it (the project's tests
-train the ``tiny`` preset for a few seconds). ``python bench/bench_scnerf.py`` trains the
-same configurations for longer, and the other rows of the paper's ablation.
+The budget, about a minute a run on an idle 2-core laptop, keeps the two runs and their
+evaluation to about 3.5 minutes there, so that the whole ``make demo`` stays under 10
+minutes. A budget in steps makes the same figures on every machine (a busy one is only
+slower; the progress bar shows the time left). The environment variables
+``COURSE_SCNERF_STEPS`` (one number for both runs) and ``COURSE_SCNERF_PRESET`` override it
+(the project's tests train the ``tiny`` preset for a few steps). A run of the default
+budget whose test PSNR ends below :data:`SCNERF_PSNR_FLOOR` says so in one line, on the
+terminal and in the report. ``python bench/bench_scnerf.py`` trains the same
+configurations for longer, and the other rows of the paper's ablation.
 """
 
 from __future__ import annotations
@@ -34,11 +40,23 @@ from pathlib import Path
 from data_synthetic import SCNERF_FORWARD_DIR
 
 from .. import impl
-from .nerf_model import _hash_files
+from .nerf_model import _hash_files, complete_run, module_files, steps_from_env
 
-SCNERF_MINUTES = 1.0  # training time of each run (evaluation comes on top)
+# Steps of each run: about a minute each on an idle 2-core laptop with the cpu preset
+# (evaluation comes on top); a step of the full run does more (the camera, the projected
+# ray distance), so it makes fewer.
+SCNERF_STEPS = {"frozen": 400, "full": 300}
 SCNERF_PRESET = "cpu"
-MINUTES_VARIABLE = "COURSE_SCNERF_MINUTES"
+# The steps a second of each run, on an idle 2-core laptop with the cpu preset
+# (SCNERF_STEPS in about a minute). The trainer records the camera's error curve by
+# training time only (``curve_every_s``), so the interval is chosen from the run's
+# expected time, steps / this: about CURVE_POINTS points on such a machine, more on a
+# slower one.
+EXPECTED_STEPS_PER_SECOND = {"frozen": 400 / 60, "full": 300 / 60}
+# The frozen run reaches about 20-21 dB on the test views after its default budget; a run
+# of that budget (or more) that ends below this floor says so, in one line.
+SCNERF_PSNR_FLOOR = 18.0
+STEPS_VARIABLE = "COURSE_SCNERF_STEPS"
 PRESET_VARIABLE = "COURSE_SCNERF_PRESET"
 # The runs: the curriculum's stages each trains (the trainer's --stages).
 RUNS = {"frozen": (), "full": ("camera", "distortion", "prd")}
@@ -53,32 +71,50 @@ CORRESPONDENCES = "correspondences.npz"  # keyed by the trainer itself: shared b
 # What a training run leaves in its folder; removed before training again.
 OUTPUTS = ("checkpoint.pt", "checkpoint.pt.tmp", "metrics.json", "camera.json",
            "camera.json.tmp", "test", CACHE)  # fmt: skip
-TRAINER_FILES = ("scnerf_train.py", "nerf_train.py", "nerf_config.py", "occupancy.py",
-                 "blender.py", "calibration.py", "correspondences.py")  # fmt: skip
+# The trainer's modules, hashed into the cache key (where they are now, found by import):
+# a change to any of them trains again. A module that does not exist is left out.
+TRAINER_MODULES = (
+    "course.engine.scnerf_train",
+    "course.engine.scnerf_options",
+    "course.engine.nerf_train",
+    "course.engine.nerf_options",
+    "course.engine.nerf_config",
+    "course.engine.occupancy",
+    "course.engine.loop",
+    "course.data.blender",
+    "course.data.correspondences",
+    "course.evaluation.calibration",
+    "course.evaluation.alignment",
+    "course.provided.metrics",
+)
 
 
-def budget() -> tuple[str, float]:
-    """``(preset, minutes)``: the defaults, or the environment's overrides."""
+def budget() -> tuple[str, dict[str, int]]:
+    """``(preset, steps of each run)``: the defaults, or the environment's overrides (one
+    number of steps for both runs)."""
     from course.engine.nerf_config import PRESETS
 
     preset = os.environ.get(PRESET_VARIABLE, "").strip() or SCNERF_PRESET
     if preset not in PRESETS:
         raise ValueError(f"{PRESET_VARIABLE} must be one of {', '.join(PRESETS)}, got {preset!r}")
-    text = os.environ.get(MINUTES_VARIABLE, "").strip()
-    try:
-        minutes = float(text) if text else SCNERF_MINUTES
-    except ValueError:
-        raise ValueError(f"{MINUTES_VARIABLE} must be a number of minutes, got {text!r}") from None
-    if not minutes > 0:
-        raise ValueError(f"{MINUTES_VARIABLE} must be positive, got {text!r}")
-    return preset, minutes
+    if os.environ.get(STEPS_VARIABLE, "").strip():
+        steps = steps_from_env(STEPS_VARIABLE, 0)
+        return preset, dict.fromkeys(RUNS, steps)
+    return preset, {run: SCNERF_STEPS[run] for run in RUNS}
+
+
+def curve_every_s(run: str, steps: int) -> float:
+    """The trainer's ``curve_every_s`` for ``steps`` steps of ``run``: the run's expected
+    time (``steps / EXPECTED_STEPS_PER_SECOND``) over :data:`CURVE_POINTS`, at least 1 s.
+    (The trainer has no interval in steps; a time interval cannot follow the steps made.)"""
+    return max(1.0, steps / EXPECTED_STEPS_PER_SECOND[run] / CURVE_POINTS)
 
 
 def cache_key(run: str, data_dir: Path = SCNERF_FORWARD_DIR) -> dict:
     """What run ``run`` depends on; a cached one is reused only when all of it matches."""
     if run not in RUNS:
         raise ValueError(f"run must be one of {', '.join(RUNS)}, got {run!r}")
-    preset, minutes = budget()
+    preset, steps = budget()
     tree = impl.implementation()
     data_dir = Path(data_dir)
     code = [*(impl.ROOT / tree / "scnerf").glob("*.py"), *(impl.ROOT / tree / "nerf").glob("*.py")]
@@ -87,11 +123,12 @@ def cache_key(run: str, data_dir: Path = SCNERF_FORWARD_DIR) -> dict:
         "stages": list(RUNS[run]),
         "implementation": tree,
         "code": _hash_files(code),
-        "trainer": _hash_files(impl.ROOT / "course" / "provided" / n for n in TRAINER_FILES),
+        "trainer": _hash_files(module_files(TRAINER_MODULES)),
         "preset": preset,
-        "max_minutes": minutes,
+        "steps": steps[run],
         "eval_views": EVALUATION.get(preset, DEFAULT_EVALUATION),
         "curve_points": CURVE_POINTS,
+        "curve_every_s": curve_every_s(run, steps[run]),
         "data": _hash_files(
             [*data_dir.glob("transforms_*.json"), *data_dir.glob("ground_truth.json")]
         ),
@@ -205,16 +242,52 @@ def trained_scnerf(context, run: str, data_dir: Path = SCNERF_FORWARD_DIR) -> Tr
 
 
 def _cached(folder: Path, key: dict) -> dict | None:
-    """The metrics of the run in ``folder`` if it was made with ``key``, else None."""
+    """The metrics of the run in ``folder`` if it was made with ``key`` and made the whole
+    budget (``metrics.json``'s ``iterations``), else None: a run that stopped short trains
+    again."""
     try:
         stored = json.loads((folder / CACHE).read_text())
         metrics = json.loads((folder / "metrics.json").read_text())
     except (OSError, ValueError):
         return None
+    if not isinstance(metrics, dict) or stored != key or not complete_run(metrics, key):
+        return None
     complete = (folder / metrics.get("checkpoint", "checkpoint.pt")).is_file() and all(
         (folder / "test" / f"{name}.png").is_file() for name in metrics.get("test_views", [""])
     )
-    return metrics if stored == key and complete else None
+    return metrics if complete else None
+
+
+def quality_note(run: TrainedSCNeRF) -> str | None:
+    """One line when ``run`` ended far below what its budget gives, else None: it stopped
+    short of its steps, or a run of the default budget (or more) on the default preset
+    ends below :data:`SCNERF_PSNR_FLOOR`."""
+    metrics, key = run.metrics, run.key
+    made = metrics.get("iterations")
+    if isinstance(made, int) and made < key["steps"]:
+        return (
+            f"**Note**: the self-calibration run `{run.run}` stopped after {made} of its "
+            f"{key['steps']} steps, so its figures show a model trained short of its budget."
+        )
+    value = metrics.get("test_psnr")
+    expected = key["preset"] == SCNERF_PRESET and key["steps"] >= SCNERF_STEPS[run.run]
+    if expected and isinstance(value, (int, float)) and value < SCNERF_PSNR_FLOOR:
+        return (
+            f"**Note**: the self-calibration run `{run.run}` ends at {value:.2f} dB of test "
+            f"PSNR after {key['steps']} steps, far below what this budget gives (about "
+            f"20-21 dB with the camera frozen; floor {SCNERF_PSNR_FLOOR:g} dB): something "
+            "in the implementation or the training is off."
+        )
+    return None
+
+
+def _say(run: TrainedSCNeRF) -> None:
+    """The run's :func:`quality_note` on the terminal, when it has one."""
+    from tqdm.auto import tqdm
+
+    note = quality_note(run)
+    if note:
+        tqdm.write(note.replace("**", "").replace("`", ""))
 
 
 def _scored_views(data_dir: Path, count: int) -> list[str]:
@@ -237,7 +310,9 @@ def _load_or_train(root: Path, run: str, data_dir: Path) -> TrainedSCNeRF:
     key = cache_key(run, data_dir)
     metrics = _cached(folder, key)
     if metrics is not None:
-        return TrainedSCNeRF(run, folder, data_dir, metrics, key, trained=False)
+        cached = TrainedSCNeRF(run, folder, data_dir, metrics, key, trained=False)
+        _say(cached)
+        return cached
     for name in OUTPUTS:
         path = folder / name
         if path.is_dir():
@@ -254,7 +329,7 @@ def _load_or_train(root: Path, run: str, data_dir: Path) -> TrainedSCNeRF:
     stages = ", ".join(key["stages"]) or "none: the camera frozen"
     tqdm.write(
         f"training the self-calibrating NeRF of modules 12 and 13, run {run!r} (stages "
-        f"{stages}; {key['preset']} preset, {key['max_minutes']:g} min) into {folder}/; "
+        f"{stages}; {key['preset']} preset, {key['steps']} steps) into {folder}/; "
         "later runs reuse it"
     )
     started = time.perf_counter()
@@ -263,15 +338,20 @@ def _load_or_train(root: Path, run: str, data_dir: Path) -> TrainedSCNeRF:
         out=folder,
         stages=tuple(key["stages"]),
         preset=key["preset"],
-        max_minutes=key["max_minutes"],
-        progress=True,
+        iterations=key["steps"],
+        max_minutes=None,  # a budget in steps: the same run on every machine
+        progress=True,  # a bar with the steps' total, so with the time left
         eval_views=key["eval_views"],
-        curve_every_s=max(1.0, 60.0 * key["max_minutes"] / CURVE_POINTS),
+        curve_every_s=key["curve_every_s"],
     )
     metrics = scnerf_train.train(options)
     metrics["test_views"] = _scored_views(data_dir, key["eval_views"])
     metrics["wall_seconds"] = time.perf_counter() - started  # training, evaluation, matching
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    # Written last: a run stopped midway leaves no key, so the next run trains again.
-    (folder / CACHE).write_text(json.dumps(key, indent=2) + "\n")
-    return TrainedSCNeRF(run, folder, data_dir, metrics, key, trained=True)
+    result = TrainedSCNeRF(run, folder, data_dir, metrics, key, trained=True)
+    # Written last, and only for a run that made its whole budget: a run stopped midway
+    # (or short) leaves no key, so the next run trains again.
+    if complete_run(metrics, key):
+        (folder / CACHE).write_text(json.dumps(key, indent=2) + "\n")
+    _say(result)
+    return result

@@ -23,6 +23,13 @@ The zip holds
   reference, which stands in for a student's earlier file that is broken or missing;
   students never see the zip), ``data_synthetic/``, ``pyproject.toml`` and a README.
 
+``setup.sh``, ``run_autograder`` and the README are the files ``templates/gradescope_setup.sh``,
+``templates/gradescope_run_autograder`` and ``templates/gradescope_README.md`` beside this
+module; the first two are ``str.format`` templates (a literal brace is doubled): ``{torch}``
+is the project's ``TORCH_SPEC``, ``{torch_range}`` the torch requirement of
+``pyproject.toml``, ``{case_seed}`` the hidden cases' seed. ``docs/grading.md`` describes
+the grading for instructors.
+
 The hidden cases: the secret ``COURSE_CASE_SEED`` is drawn when the zip is built (the
 ``secrets`` module) unless ``--case-seed N`` is given. Every seeded synthetic test case is
 then drawn from a stream keyed by both seeds (``data_synthetic.scenes.case_rng``), so the
@@ -41,30 +48,10 @@ import zipfile
 from pathlib import Path
 
 from course import impl
-from course.instructor.release import torch_spec
+from course.instructor.release import template, torch_spec
 from course.instructor.submission import TREE, run_grader
 
 DRAWS = 5  # seeds tried before giving up on drawing one the reference passes
-
-SETUP_SH = """\
-#!/usr/bin/env bash
-# Gradescope runs this once, to build the image; the zip is unpacked in /autograder/source.
-set -euo pipefail
-ROOT="${{AUTOGRADER_ROOT:-/autograder}}"
-SOURCE="$ROOT/source"
-if ! command -v python3 >/dev/null || ! python3 -c "import venv, ensurepip" 2>/dev/null; then
-    apt-get update
-    DEBIAN_FRONTEND=noninteractive apt-get install -y python3 python3-pip python3-venv
-fi
-python3 -m venv "$ROOT/venv"
-"$ROOT/venv/bin/python" -m pip install --quiet --upgrade pip
-# torch first, pinned, as the course's Makefile does (a CPU build: there is no GPU). Where
-# the pinned version has no wheel for this image's Python, the range the package declares.
-SETUP_TORCH="$SOURCE/tools/setup_torch.py"
-"$ROOT/venv/bin/python" "$SETUP_TORCH" --quiet --spec "{torch}" \
-    || "$ROOT/venv/bin/python" "$SETUP_TORCH" --quiet --spec "{torch_range}"
-"$ROOT/venv/bin/python" -m pip install --quiet "$SOURCE"
-"""
 
 
 def _torch_range() -> str:
@@ -74,40 +61,6 @@ def _torch_range() -> str:
     if match is None:
         raise ValueError("pyproject.toml declares no torch requirement")
     return match.group(1)
-
-
-RUN_AUTOGRADER = """\
-#!/usr/bin/env bash
-# Gradescope runs this for every submission: grade the exercise files found in
-# $ROOT/submission with the hidden cases, and write $ROOT/results/results.json.
-set -u
-ROOT="${{AUTOGRADER_ROOT:-/autograder}}"
-SOURCE="$ROOT/source"
-RESULTS="$ROOT/results/results.json"
-# The hidden cases (drawn when this autograder was built; the reference scores 100% on them).
-export COURSE_CASE_SEED={case_seed}
-# The python of the venv that setup.sh made, unless AUTOGRADER_PYTHON names another.
-PYTHON="${{AUTOGRADER_PYTHON:-}}"
-if [ -z "$PYTHON" ]; then
-    if [ -x "$ROOT/venv/bin/python" ]; then PYTHON="$ROOT/venv/bin/python"; else PYTHON=python3; fi
-fi
-mkdir -p "$ROOT/results"
-cd "$SOURCE" || exit 1
-"$PYTHON" -m course.instructor.submission --source "$SOURCE" --submission "$ROOT/submission" \\
-    --results "$RESULTS" --case-seed "$COURSE_CASE_SEED"
-if [ ! -s "$RESULTS" ]; then
-    # The grader did not even start: still a valid results.json, saying so.
-    echo '{{"score": 0, "output": "The autograder could not run.", "tests": []}}' >"$RESULTS"
-fi
-exit 0
-"""
-
-README = """\
-# Autograder of the course "Structure from Motion and NeRF, by hand"
-
-Built by `course gradescope`. `setup.sh` builds the image, `run_autograder` grades one
-submission (see the docstring of `course/instructor/gradescope.py` in the course's tree).
-"""
 
 
 class GradescopeError(Exception):
@@ -174,11 +127,12 @@ def build_autograder(out: Path, case_seed: int | None = None, log=print) -> int:
         _add_text(
             archive,
             "setup.sh",
-            SETUP_SH.format(torch=torch_spec(), torch_range=_torch_range()),
+            template("gradescope_setup.sh").format(torch=torch_spec(), torch_range=_torch_range()),
             True,
         )
-        _add_text(archive, "run_autograder", RUN_AUTOGRADER.format(case_seed=seed), True)
-        _add_text(archive, "README.md", README, False)
+        run_autograder = template("gradescope_run_autograder").format(case_seed=seed)
+        _add_text(archive, "run_autograder", run_autograder, True)
+        _add_text(archive, "README.md", template("gradescope_README.md"), False)
         for name in TREE:
             path = root / name
             if path.is_file() and name != "README.md":

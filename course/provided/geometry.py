@@ -1,6 +1,6 @@
 """Camera geometry used throughout the SfM half of the course.
 
-Conventions (see the README): a pose is ``(C, R)`` with ``C`` the camera centre in the
+Conventions (``docs/conventions.md``): a pose is ``(C, R)`` with ``C`` the camera centre in the
 world and ``R`` the rotation from world to camera, so a world point ``X`` projects to
 ``x ~ K R (X - C)``, i.e. ``P = K R [I | -C]``. Pixels are ``[u, v]`` (column, row)
 with pixel centres at integer coordinates, as in OpenCV.

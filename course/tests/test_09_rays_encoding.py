@@ -3,7 +3,8 @@
 Tests for course/nerf/rays.py and course/nerf/encoding.py against closed forms: every
 pixel's ray must pass through the back-projection of its centre in the OpenGL camera
 (projected back with the grader's own formula), with camera-frame z = -1; the encoding
-must equal the formula of the spec term by term; and the bad inputs.
+must equal the formula of its docstring (docs/conventions.md) term by term; and the bad
+inputs.
 """
 
 import numpy as np
@@ -192,17 +193,17 @@ def test_get_rays_bad_input():
 # --- positional_encoding ----------------------------------------------------------------
 
 
-def expected_encoding(x: np.ndarray, L: int, include_input=True, freqs=None, layout="spec"):
-    """gamma(x) in float64 with the spec's layout (or a mistaken one).
+def expected_encoding(x: np.ndarray, L: int, include_input=True, freqs=None, layout="documented"):
+    """gamma(x) in float64 with the documented layout (or a mistaken one).
 
-    ``freqs`` defaults to 2^0 pi ... 2^(L-1) pi. ``layout``: "spec" (each term over all D
+    ``freqs`` defaults to 2^0 pi ... 2^(L-1) pi. ``layout``: "documented" (each term over all D
     coordinates, sin and cos of a frequency together), "sines-first" (all sines, then all
     cosines), "per-coordinate" (sin and cos of each coordinate side by side).
     """
     freqs = np.pi * 2.0 ** np.arange(L) if freqs is None else np.asarray(freqs)
     phases = np.einsum("...d,l->...ld", x, freqs)  # (..., L, D)
     s, c = np.sin(phases), np.cos(phases)
-    if layout == "spec":
+    if layout == "documented":
         terms = np.stack([s, c], axis=-2)  # (..., L, 2, D)
     elif layout == "sines-first":
         terms = np.stack([s, c], axis=-3)  # (..., 2, L, D)
@@ -236,7 +237,7 @@ ENCODING_ATOL = 2e-5
 def encoding_mistake(got: np.ndarray, x: np.ndarray, L: int) -> str:
     D = x.shape[-1]
     alternatives = {
-        "all the sines come before all the cosines; the spec interleaves them: "
+        "all the sines come before all the cosines; the docstring interleaves them: "
         "sin(2^0 pi x), cos(2^0 pi x), sin(2^1 pi x), ...": expected_encoding(
             x, L, layout="sines-first"
         ),

@@ -509,7 +509,7 @@ def test_camera_intrinsics_and_distortion_residuals():
 
 @points(2)
 def test_camera_pose_residuals_keep_c2w_rigid():
-    # The spec does not fix the side on which the rotation residual acts (R0 R(da) or
+    # The docstring does not fix the side on which the rotation residual acts (R0 R(da) or
     # R(da) R0): either is accepted, and forward must use the c2w it reports.
     H, W, K, c2w, _ = camera_case(125, n_images=3)
     cam = make_camera(H, W, K, c2w)

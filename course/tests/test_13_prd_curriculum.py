@@ -484,7 +484,7 @@ def test_prd_bad_input():
 
 # --- Curriculum ---------------------------------------------------------------------------
 
-# What each stage adds (the spec: NeRF first, then intrinsics and extrinsics, then
+# What each stage adds (the module's docstring: NeRF first, then intrinsics and extrinsics, then
 # distortion and ray offsets, then the PRD loss), written out here.
 ADDS = {
     "nerf": {"nerf"},

@@ -6,28 +6,41 @@ the reference but for the one mutated file) and prints, per module, how many mut
 points and how many are named correctly, then one line per mutant with the points it
 cost. ``--all-modules`` grades the whole autograder for each mutant, so that line also
 shows what the mistake costs in other modules.
+
+The gradings are forked from one warm process (:class:`WarmGrader`, ``warm.py``), which
+has imported NumPy, SciPy, torch and pytest once; each still runs in a fresh copy of the
+tree and imports the project's packages from it. ``--cold`` runs each in a fresh
+``python -m pytest`` instead, as a submission is graded.
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
+import itertools
+import json
 import os
 import re
 import shutil
+import subprocess
+import sys
 import tempfile
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from course.impl import EXERCISE_PACKAGES
 from course.instructor.grade_batch import SINGLE_THREADED
-from course.instructor.submission import copy_tree, run_grader
+from course.instructor.submission import GraderRun, copy_tree, run_grader
 
 from . import MUTANTS, Mutant
 
 ROOT = Path(__file__).resolve().parents[2]
+WARM_SCRIPT = Path(__file__).resolve().with_name("warm.py")
+GRADING_TIMEOUT_S = 900.0  # a whole grading; the autograder's limit per test is --test-timeout
 
 
 def mutated_source(mutant: Mutant, root: Path = ROOT) -> str:
@@ -63,6 +76,142 @@ def student_tree(root: Path, where: Path) -> Path:
         for path in (where / "solutions" / package).rglob("*.py"):
             shutil.copy(path, where / "course" / path.relative_to(where / "solutions"))
     return where
+
+
+def grading_env(single_threaded: bool = False) -> dict[str, str]:
+    """The environment of a grading: this one without ``COURSE_IMPL``; ``single_threaded``
+    when other gradings run beside it (torch's threads would fight over the cores)."""
+    env = {k: v for k, v in os.environ.items() if k != "COURSE_IMPL"}
+    if single_threaded:
+        env.update(SINGLE_THREADED)
+    return env
+
+
+@dataclass
+class WarmRun:
+    """One run of pytest by the warm grader."""
+
+    returncode: int | None  # None: it did not run (``error`` says why)
+    output: str  # stdout and stderr
+    foreign: list[str]  # modules of the project it loaded from outside its tree
+    timed_out: bool = False
+    error: str = ""
+
+
+class WarmGrader:
+    """Runs of pytest forked from one warm process (``warm.py``), which imported NumPy,
+    SciPy, torch and pytest once: each run is a fresh process but for those imports.
+
+    Its environment, ``env`` (default: :func:`grading_env`), is the environment of every
+    run. Several threads may call :meth:`run` at once; the runs go on side by side.
+    """
+
+    def __init__(self, env: dict[str, str] | None = None, python: str | None = None):
+        self.env = grading_env() if env is None else dict(env)
+        self.process = subprocess.Popen(
+            [python or sys.executable, str(WARM_SCRIPT)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=self.env,
+            cwd=tempfile.gettempdir(),
+            text=True,
+        )
+        first = self.process.stdout.readline()
+        try:
+            ready = json.loads(first)
+        except ValueError:
+            ready = {}
+        if not isinstance(ready, dict) or not ready.get("ready"):
+            self.process.kill()
+            self.process.wait()
+            raise RuntimeError(f"the warm grader did not start (it said {first!r})")
+        self.preloaded: list[str] = ready["preloaded"]
+        self.pid: int = ready["pid"]
+        self._lock = threading.Lock()
+        self._waiting: dict[int, Future] = {}
+        self._ended = False
+        self._ids = itertools.count(1)
+        self._reader = threading.Thread(target=self._read, name="warm-grader", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.process.stdout:
+            reply = json.loads(line)
+            with self._lock:
+                future = self._waiting.pop(reply["id"], None)
+            if future is not None:
+                future.set_result(reply)
+        with self._lock:
+            self._ended = True
+            waiting, self._waiting = self._waiting, {}
+        for future in waiting.values():
+            future.set_exception(RuntimeError("the warm grader ended during a grading"))
+
+    def run(self, tree: Path, args: list[str], timeout_s: float = GRADING_TIMEOUT_S) -> WarmRun:
+        """``pytest ARGS`` in ``tree``, in a process forked from the warm one; killed
+        past ``timeout_s``."""
+        with tempfile.TemporaryDirectory(prefix="warm-grading-") as scratch:
+            log, report = Path(scratch) / "output.txt", Path(scratch) / "report.json"
+            future: Future = Future()
+            with self._lock:
+                if self._ended:
+                    raise RuntimeError("the warm grader has ended")
+                number = next(self._ids)
+                self._waiting[number] = future
+                request = {"id": number, "tree": str(Path(tree).resolve()), "args": list(args),
+                           "log": str(log), "report": str(report), "timeout_s": timeout_s}  # fmt: skip
+                self.process.stdin.write(json.dumps(request) + "\n")
+                self.process.stdin.flush()
+            reply = future.result()
+            output = log.read_text(errors="replace") if log.is_file() else ""
+            foreign = json.loads(report.read_text())["foreign"] if report.is_file() else []
+        return WarmRun(reply["returncode"], output, foreign, reply["timed_out"], reply["error"])
+
+    def run_grader(
+        self,
+        tree: Path,
+        *pytest_args: str,
+        tests: tuple[str, ...] = ("course/",),
+        timeout_s: float = GRADING_TIMEOUT_S,
+    ) -> GraderRun:
+        """What :func:`course.instructor.submission.run_grader` runs, ``pytest TESTS -q
+        --gradescope ...``, run here. Its ``results`` are None, and ``problem`` says
+        why, when the grading did not end by itself or loaded the project from
+        elsewhere than ``tree``."""
+        with tempfile.TemporaryDirectory(prefix="course-grader-") as scratch:
+            path = Path(scratch) / "results.json"
+            args = [*tests, "-q", "-p", "no:cacheprovider", "--gradescope", str(path)]
+            run = self.run(tree, [*args, *pytest_args], timeout_s)
+            code = -1 if run.returncode is None else run.returncode
+            if run.error or run.timed_out or run.foreign:
+                problem = run.error or (
+                    f"the grading took longer than {timeout_s:g} s and was stopped"
+                    if run.timed_out
+                    else f"the grading loaded modules from outside its tree: {run.foreign}"
+                )
+                return GraderRun(code, run.output, None, problem)
+            try:
+                results = json.loads(path.read_text())
+            except (OSError, ValueError) as error:
+                return GraderRun(code, run.output, None, str(error))
+        return GraderRun(code, run.output, results)
+
+    def close(self) -> None:
+        """Wait for the runs, then end the warm process."""
+        with contextlib.suppress(OSError):
+            self.process.stdin.close()
+        try:
+            self.process.wait(timeout=GRADING_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+        self._reader.join()
+
+    def __enter__(self) -> WarmGrader:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 @dataclass
@@ -101,29 +250,39 @@ def grade_mutant(
     scope: str = "module",
     timeout_s: float = 30.0,
     single_threaded: bool = False,
+    grader: WarmGrader | None = None,
 ) -> Outcome:
     """Grade a tree with ``mutant`` as the student's file: the tests of its module
     (``scope="module"``) or the whole autograder (``scope="all"``); ``single_threaded``
-    when other gradings run beside it (torch's threads would fight over the cores)."""
+    when other gradings run beside it (torch's threads would fight over the cores).
+
+    The grading runs in ``grader`` (whose environment it gets), else in a fresh ``python
+    -m pytest``. Either way it is a process of its own in a fresh copy of the tree. An
+    exit status of pytest other than 0 (all passed) or 1 (some failed) is an error:
+    5, for one, would be a grading that collected no test."""
     outcome = Outcome(mutant)
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix=f"mutant-{mutant.id}-") as folder:
         tree = student_tree(root, Path(folder) / "project")
         (tree / "course" / mutant.file).write_text(mutated_source(mutant, root))
-        env = {k: v for k, v in os.environ.items() if k != "COURSE_IMPL"}
-        if single_threaded:
-            env.update(SINGLE_THREADED)
         tests = ("course/",)
         if scope == "module":
             tests = tuple(
                 str(p) for p in (tree / "course" / "tests").glob(f"test_{mutant.module:02d}_*.py")
             )
-        run = run_grader(
-            tree, "--test-timeout", f"{timeout_s:g}", tests=tests, env=env, timeout_s=900
-        )
+            if not tests:
+                outcome.error = f"no test file of module {mutant.module} in course/tests"
+                return outcome
+        options = ("--test-timeout", f"{timeout_s:g}")
+        if grader is None:
+            env = grading_env(single_threaded)
+            run = run_grader(tree, *options, tests=tests, env=env, timeout_s=GRADING_TIMEOUT_S)
+        else:
+            run = grader.run_grader(tree, *options, tests=tests, timeout_s=GRADING_TIMEOUT_S)
         outcome.seconds = time.perf_counter() - start
-        if run.results is None:
-            outcome.error = run.output[-2000:]
+        if run.results is None or run.returncode not in (0, 1):
+            problem = run.problem or f"pytest exited with status {run.returncode}"
+            outcome.error = f"{problem}\n{run.output[-2000:]}"
             return outcome
         for test in run.results["tests"]:
             match = re.match(r"Module (\d+):", test["name"])
@@ -136,12 +295,25 @@ def grade_mutant(
 
 
 def grade_all(
-    mutants: list[Mutant] = MUTANTS, root: Path = ROOT, jobs: int = 2, scope: str = "module"
+    mutants: list[Mutant] = MUTANTS,
+    root: Path = ROOT,
+    jobs: int = 2,
+    scope: str = "module",
+    warm: bool = True,
 ) -> list[Outcome]:
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
-        return list(
-            pool.map(lambda m: grade_mutant(m, root, scope, single_threaded=jobs > 1), mutants)
-        )
+    """Grade ``mutants``, ``jobs`` at a time: forked from one :class:`WarmGrader`
+    (``warm``), else each in a fresh python."""
+    single_threaded = jobs > 1
+    with contextlib.ExitStack() as stack:
+        grader = None
+        if warm:
+            grader = stack.enter_context(WarmGrader(grading_env(single_threaded)))
+
+        def grade(mutant: Mutant) -> Outcome:
+            return grade_mutant(mutant, root, scope, single_threaded=single_threaded, grader=grader)
+
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
+            return list(pool.map(grade, mutants))
 
 
 def score_table(outcomes: list[Outcome]) -> str:
@@ -198,6 +370,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="grade every module for each mutant (shows what a bug costs elsewhere; slower)",
     )
+    parser.add_argument(
+        "--cold",
+        action="store_true",
+        help="grade each mutant in a fresh python process (slower), not forked from a warm one",
+    )
     args = parser.parse_args(argv)
     mutants = [
         m
@@ -205,9 +382,8 @@ def main(argv: list[str] | None = None) -> int:
         if (args.only is None or m.id in args.only)
         and (args.module is None or m.module in args.module)
     ]
-    outcomes = grade_all(
-        mutants, args.root.resolve(), args.jobs, "all" if args.all_modules else "module"
-    )
+    scope = "all" if args.all_modules else "module"
+    outcomes = grade_all(mutants, args.root.resolve(), args.jobs, scope, warm=not args.cold)
     print(score_table(outcomes))
     print()
     print("\n".join(detail_lines(outcomes)))
