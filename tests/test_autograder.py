@@ -8,7 +8,6 @@ import re
 import shutil
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -122,11 +121,6 @@ def test_gradescope_results_are_valid(reference_run, stub_run):
         assert results["score"] == sum(t["score"] for t in results["tests"])
 
 
-def test_reference_grading_is_fast(reference_run):
-    # The spec asks for well under a minute on 2 cores; the suite's own time is the sum.
-    assert reference_run.results["execution_time"] < 40.0
-
-
 def _use_reference(project, name):
     shutil.copy(
         project / "solutions" / "sfm" / f"{name}.py", project / "course" / "sfm" / f"{name}.py"
@@ -158,6 +152,27 @@ def test_an_import_error_is_reported_with_the_file(project_copy):
     }
 
 
+# The time-out tests give the test that runs into the hang a short limit of its own and
+# every other test a limit that only a hang can reach (a test keeps a `timeout` marker it
+# already has; the grader gives --test-timeout to the others), so that on a loaded machine
+# the slow but finite tests are not the ones stopped. No test here reads a clock.
+HANG_LIMIT_S = 5
+GENEROUS_LIMIT_S = 300
+
+
+def _short_limit_for(project, file_prefix: str, name_part: str = "") -> None:
+    """A conftest.py at the top of ``project`` that gives the tests of the autograder's
+    test file ``file_prefix`` whose names contain ``name_part`` a limit of HANG_LIMIT_S."""
+    (project / "conftest.py").write_text(
+        "import pytest\n\n\n"
+        "@pytest.hookimpl(tryfirst=True)\n"
+        "def pytest_collection_modifyitems(items):\n"
+        "    for item in items:\n"
+        f"        if item.path.name.startswith({file_prefix!r}) and {name_part!r} in item.name:\n"
+        f'            item.add_marker(pytest.mark.timeout({HANG_LIMIT_S}, method="signal"))\n'
+    )
+
+
 def test_a_hang_costs_one_time_out(project_copy):
     for name in ("fundamental", "ransac"):
         _use_reference(project_copy, name)
@@ -166,33 +181,33 @@ def test_a_hang_costs_one_time_out(project_copy):
     body = '    F = check_array(F, "F", (3, 3))\n    x1 = check_array(x1, "x1", (None, 2))\n    x2'
     assert source.count(body) == 1
     path.write_text(source.replace(body, "    while True:\n        pass\n" + body))
-    # Room for module 2's tests on a loaded machine (several graders at once), where they
-    # take several times their idle seconds.
-    timeout = 15
-    start = time.perf_counter()
-    run = grade(project_copy, "--test-timeout", str(timeout), "-k", "test_01 or test_02")
-    seconds = time.perf_counter() - start
+    # The Sampson tests of module 1 have the short limit: the first of them runs into the
+    # hang. Module 2's tests, slow on a loaded machine, have the generous one.
+    _short_limit_for(project_copy, "test_01_", "sampson")
+    run = grade(project_copy, "--test-timeout", str(GENEROUS_LIMIT_S), "-k", "test_01 or test_02")
     module1 = run.tests("Module 1")
     calls = [t for t in module1 if "sampson" in t["name"]]
-    timed_out = [t for t in module1 if t["output"].startswith(f"timed out after {timeout} s")]
+    timed_out = [t for t in module1 if t["output"].startswith("timed out after")]
     # The first test that calls it waits the time-out and names the function; the others
-    # fail at once.
+    # fail at once, without calling it (had they waited, they would say "timed out" too).
     assert len(timed_out) == 1, module1
-    assert (
-        f"timed out after {timeout} s in sampson_distance (course/sfm/fundamental.py)"
-        in (timed_out[0]["output"])
-    )
+    assert timed_out[0] is calls[0], (timed_out, calls)
+    assert timed_out[0]["output"].startswith(
+        f"timed out after {HANG_LIMIT_S} s in sampson_distance (course/sfm/fundamental.py)"
+    ), timed_out
     later = [t for t in calls if t not in timed_out]
     assert len(later) >= 3, calls
     for test in later:
         assert test["status"] == "failed"
         assert test["output"] == (
-            f"sampson_distance did not return within {timeout} s in an earlier test"
+            f"sampson_distance did not return within {HANG_LIMIT_S} s in an earlier test"
         )
+    # The other tests of module 1 that call it, whatever their limit, fail at once too.
+    bad_values = [t for t in module1 if "refused_naming_the_argument" in t["name"]]
+    assert bad_values and bad_values[0]["output"] == later[0]["output"], bad_values
     # Module 2 is graded with the reference Sampson distance standing in: it loses nothing.
-    assert all(t["status"] == "passed" for t in run.tests("Module 2")), run.tests("Module 2")
-    # Had every call waited, the run would have taken len(calls) time-outs at least.
-    assert seconds < len(calls) * timeout, seconds
+    module2 = run.tests("Module 2")
+    assert module2 and all(t["status"] == "passed" for t in module2), module2
 
 
 def test_a_hanging_function_is_stopped(project_copy):
@@ -200,15 +215,24 @@ def test_a_hanging_function_is_stopped(project_copy):
     stub = project_copy / "course/sfm/ransac.py"
     body = '    raise NotImplementedError("get_inliers_ransac'
     stub.write_text(stub.read_text().replace(body, "    while True:\n        pass\n" + body))
-    run = grade(project_copy, "--test-timeout", "1", "-k", "bad_input or rng or sampson")
+    _short_limit_for(project_copy, "test_02_")
+    run = grade(
+        project_copy,
+        "--test-timeout", str(GENEROUS_LIMIT_S),
+        "-k", "(test_01 or test_02) and (bad_input or rng or sampson)",
+    )  # fmt: skip
     module2 = run.tests("Module 2")
     first, *later = module2
-    assert first["output"].startswith("timed out after 1 s in get_inliers_ransac"), first
+    assert first["output"].startswith(f"timed out after {HANG_LIMIT_S} s in get_inliers_ransac"), (
+        first
+    )
     assert later and all(
-        t["output"] == "get_inliers_ransac did not return within 1 s in an earlier test"
+        t["output"]
+        == f"get_inliers_ransac did not return within {HANG_LIMIT_S} s in an earlier test"
         for t in later
     ), later
-    assert all(t["status"] == "passed" for t in run.tests("Module 1"))
+    module1 = run.tests("Module 1")
+    assert module1 and all(t["status"] == "passed" for t in module1), module1
 
 
 def test_mutated_input_and_printing_are_contained(project_copy):
@@ -266,13 +290,15 @@ def test_without_the_reference_a_broken_file_fails_only_its_dependents(project_c
     shutil.rmtree(project_copy / "solutions")
     (project_copy / "course/sfm/fundamental.py").write_text("def broken(:\n    pass\n")
     run = grade(project_copy, "-k", "test_01 or test_02 or test_03")
-    for test in run.tests("Module 2"):
+    module2, module3 = run.tests("Module 2"), run.tests("Module 3")
+    assert module2 and module3, run.output[-2000:]  # each was collected
+    for test in module2:
         assert test["output"].startswith(
             "course/sfm/ransac.py cannot be graded until course/sfm/fundamental.py (module 1) "
             "imports: SyntaxError"
         ), test
     # Module 3 imports no other exercise: it is graded as usual.
-    assert all(t["status"] == "passed" for t in run.tests("Module 3")), run.tests("Module 3")
+    assert all(t["status"] == "passed" for t in module3), module3
     assert "ModuleNotFoundError" not in run.output and "--solutions" not in run.output
 
 
@@ -280,5 +306,7 @@ def test_with_the_reference_each_module_measures_its_own_code(project_copy):
     # Module 1 not written: module 2 is graded with the reference 8-point algorithm.
     _use_reference(project_copy, "ransac")
     run = grade(project_copy, "-k", "test_01 or test_02")
-    assert all(t["status"] == "failed" for t in run.tests("Module 1"))
-    assert all(t["status"] == "passed" for t in run.tests("Module 2")), run.tests("Module 2")
+    module1, module2 = run.tests("Module 1"), run.tests("Module 2")
+    assert module1 and module2, run.output[-2000:]  # each was collected
+    assert all(t["status"] == "failed" for t in module1)
+    assert all(t["status"] == "passed" for t in module2), module2

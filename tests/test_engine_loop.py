@@ -68,7 +68,7 @@ class Toy:
             with torch.no_grad():
                 self.weights[0] = math.nan  # this step's update made the weights NaN
         psnr = self.psnr if self.psnr is not None else 10.0 + step
-        return {"loss": float(loss), "psnr": psnr}
+        return {"loss": float(loss.detach()), "psnr": psnr}
 
     def curve_point(self, step, fraction, recent_psnr) -> dict:
         return {"recent": recent_psnr}

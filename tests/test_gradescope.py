@@ -233,10 +233,12 @@ def test_a_crash_of_the_grader_still_writes_valid_results(source, tmp_path):
 
 
 def test_time_per_submission_is_reported():
+    # Reported, not asserted: a wall time depends on what else the machine runs (the
+    # reference grading's time is measured by bench/bench_grading.py, on an idle machine).
+    # A grading that hangs is stopped by run()'s own time-out.
     if len(TIMES) >= 3:
         median = statistics.median(TIMES)
         print(f"run_autograder: median {median:.1f} s per submission over {len(TIMES)}")
-    assert all(seconds < 300 for seconds in TIMES), TIMES
 
 
 def test_gradescope_refuses_an_existing_zip_and_a_zero_seed(tmp_path):

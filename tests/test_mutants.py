@@ -3,14 +3,28 @@
 For every row, the reference with that one mistake is graded as a student's file: its
 module must lose points, a failure message must name the mistake, and no failure message
 may name another mistake of the table. A bug costs points only in its own module.
+
+The gradings are forked from a warm process that has imported torch and SciPy once
+(tests/mutants/warm.py); the tests below check that such a grading is what a fresh
+process gives, and that gradings forked from one parent share nothing.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from tests.mutants import CLAIMS, MUTANTS
-from tests.mutants.run import detail_lines, grade_all, grade_mutant, mutated_source, score_table
+from tests.mutants.run import (
+    WarmGrader,
+    detail_lines,
+    grade_all,
+    grade_mutant,
+    grading_env,
+    mutated_source,
+    score_table,
+)
 
 from .helpers import ROOT
 
@@ -47,8 +61,15 @@ def test_every_mistake_the_readme_names_has_rows():
 
 
 @pytest.fixture(scope="module")
-def outcomes():
-    return grade_all(MUTANTS, ROOT, jobs=2)
+def warm_grader():
+    """One warm parent for every grading of this file (two at a time: one thread each)."""
+    with WarmGrader(grading_env(single_threaded=True)) as grader:
+        yield grader
+
+
+@pytest.fixture(scope="module")
+def outcomes(warm_grader):
+    return grade_all(MUTANTS, ROOT, jobs=2, grader=warm_grader)
 
 
 def test_every_mutant_loses_points_and_is_named(outcomes, record_property):
@@ -64,9 +85,92 @@ def test_every_mutant_loses_points_and_is_named(outcomes, record_property):
 
 
 @pytest.mark.parametrize("mutant_id", ["squared-sampson", "nlpnp-quaternion-not-normalised"])
-def test_a_bug_costs_points_once(mutant_id):
+def test_a_bug_costs_points_once(mutant_id, warm_grader):
     (mutant,) = [m for m in MUTANTS if m.id == mutant_id]
-    outcome = grade_mutant(mutant, ROOT, scope="all")
+    outcome = grade_mutant(mutant, ROOT, scope="all", grader=warm_grader)
     assert not outcome.error, outcome.error
     assert outcome.loses_points(), detail_lines([outcome])
     assert outcome.costs_elsewhere() == {}, detail_lines([outcome])
+
+
+# One mutant of module 1 (NumPy only) and one of module 11, whose tests step torch's
+# optimiser: the most the warm parent's imports could change.
+@pytest.mark.parametrize("mutant_id", ["squared-sampson", "density-negative"])
+def test_a_warm_grading_is_the_grading_of_a_fresh_process(mutant_id, outcomes):
+    (warm,) = [o for o in outcomes if o.mutant.id == mutant_id]
+    cold = grade_mutant(warm.mutant, ROOT, single_threaded=True)  # python -m pytest
+    assert not cold.error and not warm.error, (cold.error, warm.error)
+    assert (warm.earned, warm.possible) == (cold.earned, cold.possible)
+    assert warm.messages == cold.messages
+
+
+# A test file run in the warm parent's children: each finds the project's packages
+# unloaded, imports `course` from its own tree, and marks numpy, which the parent imported.
+PROBE = """
+import os
+import sys
+
+import numpy
+
+assert "torch" in sys.modules  # the warm parent's import
+LOADED = sorted(n for n in sys.modules if n.partition(".")[0] in ("course", "solutions"))
+
+
+def test_fresh():
+    assert not LOADED, LOADED
+    assert not hasattr(numpy, "_probe_mark"), "a mark left by another grading"
+    numpy._probe_mark = True
+    import course
+
+    assert course.TREE == os.path.basename(os.getcwd()), course.__file__
+"""
+
+
+def _probe_tree(folder, name, own_course=True):
+    tree = folder / name
+    tree.mkdir()
+    (tree / "test_probe.py").write_text(PROBE)
+    if own_course:
+        (tree / "course").mkdir()
+        (tree / "course" / "__init__.py").write_text(f"TREE = {name!r}\n")
+    return tree
+
+
+PROBE_ARGS = ["test_probe.py", "-q", "-p", "no:cacheprovider"]
+
+
+def test_warm_gradings_share_nothing(warm_grader, tmp_path):
+    for name in ("a", "b"):
+        run = warm_grader.run(_probe_tree(tmp_path, name), PROBE_ARGS)
+        assert run.returncode == 0, run.output
+        assert run.foreign == [] and not run.timed_out and run.cpu_s > 0, run
+    assert "torch" in warm_grader.preloaded and "scipy.optimize" in warm_grader.preloaded
+    assert not any(n.partition(".")[0] in ("course", "solutions") for n in warm_grader.preloaded)
+
+
+def test_a_grading_that_loads_the_checkout_is_caught(warm_grader, tmp_path):
+    # No course/ in the tree: `import course` finds this checkout's, which a grading of
+    # another tree must never use.
+    run = warm_grader.run(_probe_tree(tmp_path, "c", own_course=False), PROBE_ARGS)
+    assert run.returncode == 1, run.output
+    assert any(name.startswith("course (") for name in run.foreign), run.foreign
+
+
+def test_a_grading_past_its_limit_is_killed(warm_grader, tmp_path):
+    tree = tmp_path / "hang"
+    tree.mkdir()
+    (tree / "test_hang.py").write_text("import time\n\ndef test_hang():\n    time.sleep(600)\n")
+    run = warm_grader.run(tree, ["test_hang.py", "-q", "-p", "no:cacheprovider"], timeout_s=2)
+    assert run.timed_out and run.returncode == -9, run
+    # The parent goes on: the next grading (its own, generous, limit) runs as usual.
+    run = warm_grader.run(_probe_tree(tmp_path, "d"), PROBE_ARGS)
+    assert run.returncode == 0, run.output
+
+
+def test_a_grading_that_collects_nothing_is_an_error(warm_grader, tmp_path):
+    run = warm_grader.run(_probe_tree(tmp_path, "e"), [*PROBE_ARGS, "-k", "no_such_test"])
+    assert run.returncode == 5, run.output  # pytest: no test collected
+    mutant = dataclasses.replace(MUTANTS[0], module=99)  # a module without tests
+    outcome = grade_mutant(mutant, ROOT, grader=warm_grader)
+    assert outcome.error == "no test file of module 99 in course/tests", outcome.error
+    assert not outcome.loses_points()

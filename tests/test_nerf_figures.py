@@ -77,11 +77,14 @@ def test_the_reference_renders_every_nerf_figure_and_a_second_run_reuses_the_mod
     for name in expected:
         assert f'<img src="{name}"' in html and f"]({name})" in report, name
     sections = sections_of(report)
-    assert "trained by this run" in sections["Module 11: the NeRF model, trained"]
-    assert (
-        "(tiny preset, 20 steps of training in " in sections["Module 11: the NeRF model, trained"]
-    )
-    assert "**Note**" not in report, "the tiny preset has no expected quality"
+    model_section = sections["Module 11: the NeRF model, trained"]
+    assert "trained by this run" in model_section
+    assert "(tiny preset, 20 steps of training in " in model_section
+    # The tiny preset has no expected quality: a note, if any, is the trainer's own.
+    notes = [line for line in model_section.splitlines() if line.startswith("**Note**")]
+    trainers = [nerf_model.quality_note(metrics, nerf_model.cache_key())]
+    assert notes == (trainers if "note" in metrics else [])
+    assert all(note.startswith("**Note** (the trainer of the NeRF): ") for note in notes)
     key = json.loads((out / "nerf" / nerf_model.CACHE).read_text())
     assert key == nerf_model.cache_key()
     assert key["implementation"] == "solutions" and key["preset"] == "tiny"
@@ -197,6 +200,14 @@ def test_a_run_far_below_its_budgets_quality_says_so_in_one_line():
                                    {"preset": "cpu", "steps": 100}) is None  # fmt: skip
     short = nerf_model.quality_note({"iterations": 166, "test_psnr": 17.1}, key)
     assert "stopped after 166 of its 3600 steps" in short and "\n" not in short
+    # Else the trainer's own note (a run no better than a constant colour), on one line.
+    said = {"iterations": 20, "test_psnr": 9.0, "note": "far below:\nthe training PSNR"}
+    assert nerf_model.quality_note(said, {"preset": "tiny", "steps": 20}) == (
+        "**Note** (the trainer of the NeRF): far below: the training PSNR"
+    )
+    assert nerf_model.quality_note({**said, "iterations": 3600, "test_psnr": 17.1}, key).startswith(
+        "**Note**: the NeRF's test PSNR is 17.10 dB"
+    ), "the floor's note comes first"
 
 
 @pytest.mark.parametrize("value", ["0", "-1", "six", "2.5"])

@@ -351,6 +351,89 @@ def test_resuming_with_another_preset_is_a_one_line_error(trained, scene, tmp_pa
     assert load_checkpoint(out / CHECKPOINT, "cpu")["step"] == ITERATIONS
 
 
+def as_scnerf_checkpoint(path: Path) -> None:
+    """The checkpoint at ``path`` relabelled as the self-calibrating trainer's."""
+    state = torch.load(path, weights_only=False)
+    torch.save({**state, "trainer": "scnerf"}, path)
+
+
+def other_scene(scene: Path, tmp_path: Path) -> Path:
+    """Another dataset: the small scene with its training views in another order."""
+    folder = tmp_path / "other"
+    shutil.copytree(scene, folder)
+    transforms = json.loads((folder / "transforms_train.json").read_text())
+    transforms["frames"] = transforms["frames"][::-1]
+    (folder / "transforms_train.json").write_text(json.dumps(transforms))
+    return folder
+
+
+def another_trainer(scene: Path, tmp_path: Path, checkpoint: Path) -> list:
+    as_scnerf_checkpoint(checkpoint)
+    return ["--data", scene]
+
+
+RESUME_REFUSALS = {
+    "another dataset": (lambda s, t, c: ["--data", other_scene(s, t)], "another dataset"),
+    "another downscale": (lambda s, t, c: ["--data", s, "--downscale", 2 * DOWNSCALE],
+                          f"--downscale {DOWNSCALE}, not {2 * DOWNSCALE}"),
+    "another trainer": (another_trainer, "course scnerf train, not course nerf train"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(RESUME_REFUSALS))
+def test_resuming_another_run_is_refused_in_one_line_and_keeps_its_checkpoint(
+    case, trained, scene, tmp_path
+):
+    _, first_out, _ = trained
+    out = tmp_path / "out"
+    out.mkdir()
+    checkpoint = out / CHECKPOINT
+    shutil.copy(first_out / CHECKPOINT, checkpoint)
+    arguments, expected = RESUME_REFUSALS[case]
+    extra = arguments(scene, tmp_path, checkpoint)
+    size = [] if "--downscale" in extra else ["--downscale", DOWNSCALE]
+    before = checkpoint.read_bytes()
+    done = course("nerf", "train", "--out", out, "--preset", "tiny", *size, *extra,
+                  "--iterations", "1", "--resume", "--solutions")  # fmt: skip
+    assert done.returncode == 2
+    line = done.error_line()
+    assert expected in line and str(checkpoint) in line, line
+    assert checkpoint.read_bytes() == before
+    assert sorted(p.name for p in out.iterdir()) == [CHECKPOINT]
+
+
+def test_a_resumed_run_is_the_run_it_continues(scene, tmp_path, monkeypatch):
+    # Interrupted at step 12 of 20 and resumed, a run ends with the weights of the run that
+    # went straight through: the checkpoint holds the step, the optimiser and the
+    # generator's state, and the learning rate is the step's.
+    from course.engine import nerf_train
+
+    monkeypatch.setenv("COURSE_IMPL", "solutions")
+    straight = tmp_path / "straight"
+    train(guard_options(scene, straight, checkpoint_every_s=60.0))
+    real_step = nerf_train.NeRFMethod.step
+
+    def interrupted(self, step, fraction):
+        if step == 12:
+            raise KeyboardInterrupt  # Ctrl-C
+        return real_step(self, step, fraction)
+
+    resumed = tmp_path / "resumed"
+    with monkeypatch.context() as patch:
+        patch.setattr(nerf_train.NeRFMethod, "step", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            train(guard_options(scene, resumed))
+    state = load_checkpoint(resumed / CHECKPOINT, "cpu")
+    assert state["step"] == 12 and "generator" in state
+    train(guard_options(scene, resumed, resume=True, checkpoint_every_s=60.0))
+    one = load_checkpoint(straight / CHECKPOINT, "cpu")
+    two = load_checkpoint(resumed / CHECKPOINT, "cpu")
+    assert one["step"] == two["step"] == 20
+    assert torch.equal(one["generator"], two["generator"])
+    for name, value in one["coarse"].items():
+        torch.testing.assert_close(two["coarse"][name], value, rtol=0, atol=0, msg=name)
+
+
 # --- the guards ----------------------------------------------------------------------------
 
 
@@ -480,9 +563,11 @@ def test_a_collapse_stops_training(iterations, stopped_at, scene, tmp_path, monk
     named = float(re.search(r"a constant colour \(([-\d.]+) dB\)", message).group(1))
     assert named == pytest.approx(baseline, abs=0.01)
     assert "--seed" in message
-    # No checkpoint was written (one a minute, and the run took seconds): none is named.
-    assert not (tmp_path / "out" / CHECKPOINT).exists()
-    assert CHECKPOINT not in message, message
+    # The first checkpoint comes a few steps in (then one a minute): it is the one named.
+    checkpoint = tmp_path / "out" / CHECKPOINT
+    assert "the checkpoint on disk is the last good one (step " in message, message
+    assert message.endswith(str(checkpoint)), message
+    assert 0 < load_checkpoint(checkpoint, "cpu")["step"] < stopped_at
 
 
 # --- checkpoints and orbit poses ----------------------------------------------------------

@@ -105,6 +105,8 @@ SHARED_WITH_THE_TESTS = {
     # these two lines of it read as the reference's do.
     "optical_depth = sigma * delta",
     "color = color + (1.0 - acc)[:, None]",
+    # torch's idiom, which the trainers use on their own optimizers (self.optimizer...).
+    "optimizer.zero_grad(set_to_none=True)",
 }
 
 
@@ -122,6 +124,13 @@ def test_the_release_holds_no_solution_text(release):
             "course/nerf/*.py",
             "course/scnerf/*.py",
             "course/provided/*.py",
+            # The rest of the provided code, released as it is (provided/ before the layout
+            # of course/data, engine, evaluation, figures and commands).
+            "course/data/*.py",
+            "course/engine/*.py",
+            "course/evaluation/*.py",
+            "course/figures/*.py",
+            "course/commands/*.py",
             "course/*.py",
             "data_synthetic/*.py",
         )

@@ -1,14 +1,15 @@
 """The figures of modules 12 and 13 and the cache of their self-calibrating NeRFs.
 
 They run in-process on modules 12 and 13 only, with the ``tiny`` preset trained for a few
-seconds a run (``COURSE_SCNERF_PRESET``, ``COURSE_SCNERF_MINUTES``) and the tiny
-focal-depth valley, so that the whole file takes about a minute.
+steps a run (``COURSE_SCNERF_PRESET``, ``COURSE_SCNERF_STEPS``) and the tiny focal-depth
+valley, so that the whole file takes about a minute.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import matplotlib
 import pytest
@@ -47,10 +48,10 @@ Forward-facing bound (noise 0.41 px):
 
 @pytest.fixture
 def scnerf_only(monkeypatch, tmp_path):
-    """Modules 12 and 13 alone, a seconds-long budget, and no benchmark results."""
+    """Modules 12 and 13 alone, a budget of a few steps, and no benchmark results."""
     monkeypatch.setattr(figures, "MODULES", SCNERF_MODULES)
     monkeypatch.setenv(scnerf_model.PRESET_VARIABLE, "tiny")
-    monkeypatch.setenv(scnerf_model.MINUTES_VARIABLE, "0.03")
+    monkeypatch.setenv(scnerf_model.STEPS_VARIABLE, "15")
     monkeypatch.setattr(m13_prd_curriculum, "BENCH_RESULTS", tmp_path / "no_bench" / "scnerf.md")
 
 
@@ -73,7 +74,7 @@ def test_the_scnerf_modules_are_twelve_and_thirteen_in_this_order():
 
 
 def test_the_reference_renders_every_figure_and_a_second_run_reuses_both_trainings(
-    scnerf_only, trainings, monkeypatch, tmp_path
+    scnerf_only, trainings, monkeypatch, tmp_path, capsys
 ):
     monkeypatch.setenv(impl.ENV_VAR, "solutions")
     out = tmp_path / "figures"
@@ -81,6 +82,9 @@ def test_the_reference_renders_every_figure_and_a_second_run_reuses_both_trainin
     assert [m.status for m in rendering.modules] == [figures.RENDERED] * 2
     assert sorted(options.stages for options in trainings) == [(), RUN_STAGES_FULL]
     assert all(options.progress and options.preset == "tiny" for options in trainings)
+    # Budgets in steps (the progress bar's total known, so it shows the time left).
+    assert [(o.iterations, o.max_minutes) for o in trainings] == [(15, None)] * 2
+    assert all(o.curve_every_s == scnerf_model.curve_every_s("full", 15) for o in trainings)
     assert rendering.figures == FIGURES
     for name in FIGURES:
         assert (out / name).stat().st_size > 5_000, name
@@ -93,8 +97,14 @@ def test_the_reference_renders_every_figure_and_a_second_run_reuses_both_trainin
     assert "The focal-depth valley took" in sections[TITLE_12]
     assert (out / scnerf_model.FOLDER / m12_camera.VALLEY_CACHE).is_file()
     assert "| start (transforms_train.json) |" in sections[TITLE_12]
-    assert "| learned (0.03 min, all stages) |" in sections[TITLE_12]
+    assert "| learned (15 steps, all stages) |" in sections[TITLE_12]
+    assert "`tiny` preset, 15 steps in " in sections[TITLE_12]
     assert "Both runs were trained by this run" in sections[TITLE_13]
+    assert "15 steps (frozen) and 15 steps (full), tiny preset" in sections[TITLE_13]
+    assert "in thousandths of its 15 steps" in sections[TITLE_13]
+    # The tiny preset has no expected quality: a note, if any, is the trainer's own.
+    assert all(line.startswith("**Note** (the trainer of the self-calibration run `")
+               for line in report.splitlines() if line.startswith("**Note**"))  # fmt: skip
     assert "| NeRF, camera frozen |" in sections[TITLE_13]
     assert "| all stages (SCNeRF) |" in sections[TITLE_13]
     assert "come from `python bench/bench_scnerf.py`" in sections[TITLE_13]
@@ -112,6 +122,12 @@ def test_the_reference_renders_every_figure_and_a_second_run_reuses_both_trainin
     bench.parent.mkdir()
     bench.write_text(BENCH_MARKDOWN)
     monkeypatch.setattr(m13_prd_curriculum, "BENCH_RESULTS", bench)
+    # Were the tiny preset's 15 steps the expected budget, both runs would be far below
+    # the floor: one line each in the report and on the terminal.
+    monkeypatch.setattr(scnerf_model, "SCNERF_PRESET", "tiny")
+    monkeypatch.setattr(scnerf_model, "SCNERF_STEPS", {"frozen": 15, "full": 15})
+    monkeypatch.setattr(scnerf_model, "SCNERF_PSNR_FLOOR", 99.0)
+    capsys.readouterr()
     rendering = figures.render_all(out)
     assert [m.status for m in rendering.modules] == [figures.RENDERED] * 2
     assert len(trainings) == 2, "the second run trained again"
@@ -121,35 +137,54 @@ def test_the_reference_renders_every_figure_and_a_second_run_reuses_both_trainin
     assert "loaded from the cache" in sections[TITLE_12]
     assert "The focal-depth valley was loaded from `scnerf/valley.json`" in sections[TITLE_12]
     assert "Both runs were loaded from the cache" in sections[TITLE_13]
+
+    def notes(title):
+        return [line for line in sections[title].splitlines() if line.startswith("**Note**")]
+
+    assert len(notes(TITLE_12)) == 1 and "run `full` ends at" in notes(TITLE_12)[0]
+    assert len(notes(TITLE_13)) == 2 and "run `frozen` ends at" in notes(TITLE_13)[0]
+    said = [line for line in capsys.readouterr().out.splitlines() if line.startswith("Note:")]
+    assert len(said) == 2 and all("far below" in line for line in said)
     assert "**From `python bench/bench_scnerf.py`**" in sections[TITLE_13]
     for line in ("| NeRF (camera frozen) | 21.07 | 4.31 |", "| BA bound | 0.08 |",
                  "*The paper's Table 5 on scnerf_forward (COLMAP-like start)*",
                  "*Forward-facing bound (noise 0.41 px):*"):  # fmt: skip
         assert line in sections[TITLE_13], line
 
+    # A run that stopped short of its steps is not reused: module 13 retrains it alone.
+    folder = out / scnerf_model.FOLDER
+    metrics_path = folder / "frozen" / "metrics.json"
+    metrics_path.write_text(json.dumps({**json.loads(metrics_path.read_text()), "iterations": 9}))
+    rendering = figures.render_all(out)
+    assert [options.stages for options in trainings[2:]] == [()]
+    assert json.loads(metrics_path.read_text())["iterations"] == 15
+
     # Another budget is another training: module 12 alone retrains the full run only.
     monkeypatch.setattr(figures, "MODULES", SCNERF_MODULES[:1])
-    monkeypatch.setenv(scnerf_model.MINUTES_VARIABLE, "0.02")
+    monkeypatch.setenv(scnerf_model.STEPS_VARIABLE, "12")
     rendering = figures.render_all(out)
     assert [m.status for m in rendering.modules] == [figures.RENDERED]
-    assert [options.stages for options in trainings[2:]] == [RUN_STAGES_FULL]
-    folder = out / scnerf_model.FOLDER
-    assert json.loads((folder / "full" / scnerf_model.CACHE).read_text())["max_minutes"] == 0.02
-    assert json.loads((folder / "frozen" / scnerf_model.CACHE).read_text())["max_minutes"] == 0.03
+    assert [options.stages for options in trainings[3:]] == [RUN_STAGES_FULL]
+    assert trainings[-1].iterations == 12
+    assert json.loads((folder / "full" / scnerf_model.CACHE).read_text())["steps"] == 12
+    assert json.loads((folder / "frozen" / scnerf_model.CACHE).read_text())["steps"] == 15
 
 
 def test_the_cache_key_follows_the_run_the_data_the_code_and_the_budget(monkeypatch, tmp_path):
     monkeypatch.delenv(scnerf_model.PRESET_VARIABLE, raising=False)
-    monkeypatch.delenv(scnerf_model.MINUTES_VARIABLE, raising=False)
+    monkeypatch.delenv(scnerf_model.STEPS_VARIABLE, raising=False)
     monkeypatch.setenv(impl.ENV_VAR, "solutions")
     key = scnerf_model.cache_key("full")
-    assert (key["preset"], key["max_minutes"]) == ("cpu", scnerf_model.SCNERF_MINUTES)
+    assert (key["preset"], key["steps"]) == ("cpu", 300) and "max_minutes" not in key
     assert key["stages"] == ["camera", "distortion", "prd"]
     frozen = scnerf_model.cache_key("frozen")
-    assert frozen["stages"] == []
+    assert frozen["stages"] == [] and frozen["steps"] == 400
+    # About CURVE_POINTS points of the camera's curve in a run's expected minute.
+    assert key["curve_every_s"] == pytest.approx(60 / scnerf_model.CURVE_POINTS)
+    assert frozen["curve_every_s"] == pytest.approx(60 / scnerf_model.CURVE_POINTS)
 
     def shared(k):
-        return {name: value for name, value in k.items() if name not in ("run", "stages")}
+        return {name: value for name, value in k.items() if name not in ("run", "stages", "steps")}
 
     assert shared(frozen) == shared(key)
     data = tmp_path / "scene"
@@ -160,8 +195,10 @@ def test_the_cache_key_follows_the_run_the_data_the_code_and_the_budget(monkeypa
     truth = data / "ground_truth.json"
     truth.write_text(truth.read_text().replace("0.", "0.0", 1))
     assert scnerf_model.cache_key("full", data)["data"] != key["data"]
-    monkeypatch.setenv(scnerf_model.MINUTES_VARIABLE, "2")
-    assert scnerf_model.cache_key("full")["max_minutes"] == 2.0
+    monkeypatch.setenv(scnerf_model.STEPS_VARIABLE, "2000")
+    assert scnerf_model.cache_key("full")["steps"] == scnerf_model.cache_key("frozen")["steps"]
+    assert scnerf_model.cache_key("full")["steps"] == 2000
+    assert scnerf_model.cache_key("full")["curve_every_s"] == 2000 / 5 / 40
     monkeypatch.setenv(impl.ENV_VAR, "course")
     student = scnerf_model.cache_key("full")
     assert student["implementation"] == "course" and student["code"] != key["code"]
@@ -169,10 +206,64 @@ def test_the_cache_key_follows_the_run_the_data_the_code_and_the_budget(monkeypa
         scnerf_model.cache_key("half")
 
 
-@pytest.mark.parametrize("value", ["0", "-1", "six"])
+def test_the_cache_key_hashes_the_trainers_files_where_they_are():
+    from course.data import blender, correspondences
+    from course.engine import loop, nerf_train
+    from course.evaluation import calibration
+
+    files = scnerf_model.module_files(scnerf_model.TRAINER_MODULES)
+    for module in (scnerf_train, nerf_train, loop, blender, correspondences, calibration):
+        assert Path(module.__file__) in files, module.__name__
+    assert scnerf_model.cache_key("full")["trainer"] == scnerf_model._hash_files(files)
+
+
+def _a_cached_run(folder: Path, key: dict, iterations: int) -> None:
+    """What a finished run leaves (the files the cache checks), made ``iterations`` steps."""
+    (folder / "test").mkdir(parents=True)
+    (folder / "checkpoint.pt").write_bytes(b"x")
+    (folder / "test" / "r_0.png").write_bytes(b"x")
+    metrics = {"iterations": iterations, "checkpoint": "checkpoint.pt", "test_views": ["r_0"]}
+    (folder / "metrics.json").write_text(json.dumps(metrics))
+    (folder / scnerf_model.CACHE).write_text(json.dumps(key))
+
+
+def test_the_cache_keeps_only_a_run_that_made_its_whole_budget(monkeypatch, tmp_path):
+    monkeypatch.setenv(impl.ENV_VAR, "solutions")
+    key = scnerf_model.cache_key("frozen")
+    whole, short = tmp_path / "whole", tmp_path / "short"
+    _a_cached_run(whole, key, key["steps"])
+    _a_cached_run(short, key, key["steps"] - 1)  # Ctrl-C, or a run that stopped early
+    assert scnerf_model._cached(whole, key)["iterations"] == key["steps"]
+    assert scnerf_model._cached(short, key) is None
+    assert scnerf_model._cached(whole, {**key, "steps": key["steps"] + 1}) is None
+
+
+def test_a_run_far_below_its_budgets_quality_says_so_in_one_line(tmp_path):
+    def run(name, preset, steps, iterations, psnr):
+        key = {"preset": preset, "steps": steps}
+        metrics = {"iterations": iterations, "test_psnr": psnr}
+        return scnerf_model.TrainedSCNeRF(name, tmp_path, tmp_path, metrics, key, True)
+
+    note = scnerf_model.quality_note(run("frozen", "cpu", 400, 400, 12.5))
+    assert note.startswith("**Note**") and "\n" not in note
+    assert "`frozen`" in note and "12.50 dB" in note and "18 dB" in note
+    assert scnerf_model.quality_note(run("frozen", "cpu", 400, 400, 20.6)) is None
+    assert scnerf_model.quality_note(run("full", "cpu", 300, 300, 17.0)) is not None
+    assert scnerf_model.quality_note(run("full", "cpu", 100, 100, 9.0)) is None
+    assert scnerf_model.quality_note(run("full", "tiny", 300, 300, 9.0)) is None
+    short = scnerf_model.quality_note(run("full", "cpu", 300, 45, 15.0))
+    assert "stopped after 45 of its 300 steps" in short
+    said = run("full", "tiny", 15, 15, 9.0)
+    said.metrics["note"] = "far below what it could reach"
+    assert scnerf_model.quality_note(said) == (
+        "**Note** (the trainer of the self-calibration run `full`): far below what it could reach"
+    )
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "six", "0.5"])
 def test_a_bad_budget_is_a_one_line_error(monkeypatch, value):
-    monkeypatch.setenv(scnerf_model.MINUTES_VARIABLE, value)
-    with pytest.raises(ValueError, match=scnerf_model.MINUTES_VARIABLE):
+    monkeypatch.setenv(scnerf_model.STEPS_VARIABLE, value)
+    with pytest.raises(ValueError, match=scnerf_model.STEPS_VARIABLE):
         scnerf_model.budget()
 
 

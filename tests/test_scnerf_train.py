@@ -6,7 +6,9 @@ resuming, the correspondences' pixel frame, the calibration measures, and bad in
 """
 
 import json
+import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +18,8 @@ from scipy.spatial.transform import Rotation
 from course import cli
 from course.data import correspondences as matching
 from course.data.blender import load_blender
-from course.engine import scnerf_train
+from course.engine import nerf_train, scnerf_train
+from course.engine.loop import TrainingError
 from course.engine.scnerf_train import SCTrainOptions, camera_frame_rays, train
 from course.evaluation.alignment import Similarity
 from course.evaluation.calibration import (
@@ -56,6 +59,12 @@ def _train(dataset, out, **options):
     if not cache.is_file():
         shutil.copy(out / cache.name, cache)
     return metrics
+
+
+@pytest.fixture(scope="module")
+def object_dataset(tmp_path_factory):
+    """The object-centric scene: there the focal length is observable (not forward-facing)."""
+    return write_scnerf_object(tmp_path_factory.mktemp("scnerf") / "object", size=64, samples=1)
 
 
 @pytest.fixture(scope="module")
@@ -116,11 +125,9 @@ def test_the_curriculum_decides_which_groups_move(dataset, tmp_path):
     assert all(moved)  # extrinsics trained
 
 
-def test_the_projected_ray_distance_pulls_the_camera(tmp_path):
-    # The object-centric scene: there the focal length is observable (not forward-facing).
-    data = write_scnerf_object(tmp_path / "object", size=64, samples=1)
+def test_the_projected_ray_distance_pulls_the_camera(object_dataset, tmp_path):
     metrics = _train(
-        data, tmp_path / "run", iterations=60, schedule=(0.0, 0.9, 0.0),
+        object_dataset, tmp_path / "run", iterations=60, schedule=(0.0, 0.9, 0.0),
         stages=("camera", "prd"), evaluate=False,
     )  # fmt: skip
     start, end = metrics["curve"][0], metrics["curve"][-1]
@@ -131,9 +138,108 @@ def test_the_projected_ray_distance_pulls_the_camera(tmp_path):
 
 def test_resume_continues_the_run(dataset, tmp_path):
     _train(dataset, tmp_path, iterations=10, evaluate=False)
+    first = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert first["step"] == 10 and first["trainer"] == "scnerf" and "generator" in first
     metrics = _train(dataset, tmp_path, iterations=20, evaluate=False, resume=True)
     assert metrics["iterations"] == 20
     assert metrics["curve"][0]["step"] == 0  # the curve carries on from the first run
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["step"] == 20
+
+
+# --- the loop's guards and refusals, for this trainer too ---------------------------------
+
+
+def poisoned_step(failure: str, at: int):
+    """SCNeRFMethod.step, failing at step ``at`` (0-based): a NaN loss (nothing stepped), or
+    a step whose update leaves a camera parameter NaN."""
+    real = scnerf_train.SCNeRFMethod.step
+
+    def step(self, step, fraction):
+        if step == at and failure == "loss":
+            return {"loss": math.nan, "psnr": math.nan}
+        stats = real(self, step, fraction)
+        if step == at:
+            with torch.no_grad():
+                self.camera.intrinsics_residual[0] = math.nan
+        return stats
+
+    return step
+
+
+@pytest.mark.parametrize(
+    ("failure", "stopped_at"), [("loss", 5), ("camera", 6)], ids=["nan loss", "nan camera"]
+)
+def test_a_diverging_run_stops_and_keeps_a_finite_checkpoint(
+    failure, stopped_at, dataset, tmp_path, monkeypatch
+):
+    monkeypatch.setattr(scnerf_train.SCNeRFMethod, "step", poisoned_step(failure, 5))
+    with pytest.raises(TrainingError) as caught:
+        _train(dataset, tmp_path, iterations=20, checkpoint_every_s=0.0, evaluate=False)
+    message = str(caught.value)
+    assert message.startswith(f"training diverged at step {stopped_at}"), message
+    assert "\n" not in message
+    checkpoint = tmp_path / "checkpoint.pt"
+    assert f"the checkpoint on disk is the last good one (step 5): {checkpoint}" in message
+    state = torch.load(checkpoint, weights_only=False)
+    assert state["step"] == 5
+    for part in ("camera", "coarse"):
+        for name, value in state[part].items():
+            assert bool(torch.isfinite(value).all()), (part, name)
+    assert not (tmp_path / "metrics.json").exists()
+    assert list(tmp_path.glob("*.tmp")) == []
+
+
+@pytest.fixture(scope="module")
+def short_run(dataset, tmp_path_factory):
+    """Ten steps, the camera learning from the first, every test view scored."""
+    out = tmp_path_factory.mktemp("scnerf_short")
+    return out, _train(dataset, out, iterations=10, schedule=(0.0, 0.0, 0.0), eval_views=None)
+
+
+def cli_error(capsys, *argv) -> str:
+    """``course ARGV``'s one-line error (exit 2)."""
+    assert cli.main([str(a) for a in argv]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+def test_resuming_on_another_dataset_or_trainer_is_refused_in_one_line(
+    short_run, object_dataset, tmp_path, capsys
+):
+    first_out, _ = short_run
+    out = tmp_path / "out"
+    out.mkdir()
+    checkpoint = out / "checkpoint.pt"
+    shutil.copy(first_out / "checkpoint.pt", checkpoint)
+    before = checkpoint.read_bytes()
+    # Another dataset (other images, cameras, image count): not "size mismatch for t0".
+    line = cli_error(capsys, "scnerf", "train", "--data", object_dataset, "--out", out,
+                     "--preset", "tiny", "--iterations", 1, "--resume", "--solutions")  # fmt: skip
+    assert "another dataset" in line and str(checkpoint) in line, line
+    # The NeRF trainer does not take a self-calibration checkpoint over.
+    line = cli_error(capsys, "nerf", "train", "--data", short_run_data(short_run), "--out", out,
+                     "--preset", "tiny", "--iterations", 1, "--resume", "--solutions")  # fmt: skip
+    assert "course scnerf train, not course nerf train" in line, line
+    assert checkpoint.read_bytes() == before
+    assert sorted(p.name for p in out.iterdir()) == ["checkpoint.pt"]
+
+
+def short_run_data(short_run) -> str:
+    return torch.load(short_run[0] / "checkpoint.pt", weights_only=False)["data"]
+
+
+def test_nerf_render_of_a_self_calibration_checkpoint_uses_the_learned_camera(short_run, tmp_path):
+    out, metrics = short_run
+    given = json.loads((Path(short_run_data(short_run)) / "transforms_train.json").read_text())
+    learned = json.loads((out / "camera.json").read_text())
+    assert learned["fl_x"] != pytest.approx(given["fl_x"], abs=1e-4)  # the camera moved
+    again = nerf_train.render(out / "checkpoint.pt", tmp_path / "render", progress=False)
+    # The views the training run scored, with the camera it learned: the same scores.
+    assert again["test_psnr"] == pytest.approx(metrics["test_psnr"], abs=1e-4)
+    assert again["test_psnr_per_view"] == pytest.approx(metrics["test_psnr_per_view"], abs=1e-4)
+    with pytest.raises(TrainingError, match="self-calibration checkpoint.*--orbit"):
+        nerf_train.render(out / "checkpoint.pt", tmp_path / "orbit", orbit=True, progress=False)
 
 
 def test_correspondences_are_in_the_pixel_frame_of_K(dataset, tmp_path):

@@ -166,12 +166,20 @@ def save_checkpoint(path: Path, state: dict) -> None:
             torch.save(state, file)
         os.replace(temporary, path)
     except OSError as error:
-        temporary.unlink(missing_ok=True)
+        _remove(temporary)
         reason = error.strerror or str(error).splitlines()[0]
         raise CheckpointWriteError(f"could not write the checkpoint {path}: {reason}") from None
     except BaseException:
-        temporary.unlink(missing_ok=True)
+        _remove(temporary)
         raise
+
+
+def _remove(path: Path) -> None:
+    """Remove a temporary file if there is one (where it could not be made, there is not)."""
+    try:
+        path.unlink(missing_ok=True)
+    except OSError:
+        pass
 
 
 def load_checkpoint(path: Path, device, required: tuple[str, ...] = LOOP_KEYS) -> dict:
@@ -330,114 +338,132 @@ class TrainingLoop:
         the best constant colour (the collapse guard's floor)."""
         from tqdm import tqdm
 
-        settings, budget = self.settings, self.budget
-        step, elapsed, curve = 0, 0.0, []
+        self.method, self.generator, self.constant_psnr = method, generator, constant_psnr
+        self.step, self.elapsed, self.curve = 0, 0.0, []
         if self.resumed is not None:
-            state = self.resumed
-            method.load_state_dict(state)
-            if "generator" in state:
-                generator.set_state(state["generator"].to(generator.get_state().device))
-            step, elapsed, curve = int(state["step"]), float(state["seconds"]), state["curve"]
-        timers = {"steps_s": 0.0, "curve_s": 0.0, "checkpoints_s": 0.0}
-        recent: list[float] = []
-        best = -math.inf
-        started = elapsed  # this run's start, for its first checkpoint
-        steps_before = step
-        last_curve = last_checkpoint = elapsed
-        saved_this_run = False
+            self._resume(self.resumed)
+        self.timers = {"steps_s": 0.0, "curve_s": 0.0, "checkpoints_s": 0.0}
+        self.recent, self.best = [], -math.inf  # the training PSNR of the last steps
+        self.start_step, self.start_elapsed = self.step, self.elapsed  # for the first save
+        self.last_curve = self.last_checkpoint = self.elapsed
+        self.saved_this_run = False
 
-        def finite() -> bool:
-            return all(bool(torch.isfinite(p).all()) for p in method.parameters())
-
-        def record_curve() -> None:
-            begin = time.perf_counter()
-            if not finite():
-                raise self.diverged(step)
-            mean = float(np.mean(recent)) if recent else None
-            point = method.curve_point(step, budget.fraction(step, elapsed), mean)
-            curve.append({"seconds": elapsed, "step": step, **point})
-            timers["curve_s"] += time.perf_counter() - begin
-
-        def checkpoint() -> None:
-            begin = time.perf_counter()
-            if not finite():  # never overwrite the last good checkpoint with NaN
-                raise self.diverged(step)
-            state = {
-                **method.state_dict(),
-                **settings.identity.record(),
-                "step": step,
-                "seconds": elapsed,
-                "budget_s": budget.seconds,
-                "curve": curve,
-                "generator": generator.get_state(),
-                "implementation": impl.implementation(),
-            }
-            save_checkpoint(self.path, state)
-            self.saved_step = step
-            timers["checkpoints_s"] += time.perf_counter() - begin
-
-        def checkpoint_due() -> bool:
-            if not saved_this_run:  # the first one early: Ctrl-C leaves something
-                first = min(FIRST_CHECKPOINT_S, settings.checkpoint_every_s)
-                return step - steps_before >= FIRST_CHECKPOINT_STEPS or elapsed - started >= first
-            return elapsed - last_checkpoint >= settings.checkpoint_every_s
-
-        if step == 0 and not curve:
-            record_curve()
-        timed = budget.seconds is not None
+        if self.step == 0 and not self.curve:
+            self._record_curve()
+        timed = self.budget.seconds is not None
+        identity = self.settings.identity
         bar = tqdm(
-            total=int(budget.seconds) if timed else budget.steps,
-            initial=int(elapsed) if timed else step,
+            total=int(self.budget.seconds) if timed else self.budget.steps,
+            initial=int(self.elapsed) if timed else self.step,
             unit="s" if timed else "it",
-            desc=f"{settings.identity.trainer} {settings.identity.preset.name}",
-            disable=not settings.progress,
+            desc=f"{identity.trainer} {identity.preset.name}",
+            disable=not self.settings.progress,
             dynamic_ncols=True,
         )
         try:
-            while not budget.done(step, elapsed):
-                begin = time.perf_counter()
-                fraction = budget.fraction(step, elapsed)
-                for decay in method.decays:
-                    decay.apply(fraction)
-                stats = method.step(step, fraction)
-                if not math.isfinite(stats["loss"]):
-                    raise self.diverged(step)
-                step += 1
-                if method.grid is not None and step % GRID_EVERY == 0:
-                    refresh_grid(method.grid, method.grid_density, budget.fraction(step, elapsed),
-                                 settings.identity.preset.grid_warmup, generator)  # fmt: skip
-                spent = time.perf_counter() - begin
-                elapsed += spent
-                timers["steps_s"] += spent
-
-                recent = [*recent[-(RECENT_STEPS - 1) :], float(stats["psnr"])]
-                mean = float(np.mean(recent))
-                best = max(best, mean)
+            while not self.budget.done(self.step, self.elapsed):
+                stats = self._train_step()
+                mean = float(np.mean(self.recent))
                 shown = {k: v for k, v in stats.items() if k not in ("loss", "psnr")}
                 bar.set_postfix(loss=f"{stats['loss']:.4f}", psnr=f"{mean:.2f}", **shown)
-                bar.update((int(elapsed) - bar.n) if timed else 1)
-                if (
-                    step >= COLLAPSE_STEPS
-                    and budget.fraction(step, elapsed) > COLLAPSE_FRACTION
-                    and best < constant_psnr + COLLAPSE_MARGIN_DB
-                ):
-                    raise self.collapsed(step, best, constant_psnr)
-                if elapsed - last_curve >= settings.curve_every_s:
-                    record_curve()
-                    last_curve = elapsed
-                if checkpoint_due():
-                    checkpoint()
-                    saved_this_run, last_checkpoint = True, elapsed
+                bar.update((int(self.elapsed) - bar.n) if timed else 1)
+                self._check_collapse()
+                if self.elapsed - self.last_curve >= self.settings.curve_every_s:
+                    self._record_curve()
+                    self.last_curve = self.elapsed
+                if self._checkpoint_due():
+                    self._checkpoint()
         finally:
             bar.close()
-        if not curve or curve[-1]["step"] != step:
-            record_curve()
-        if self.saved_step != step:
-            checkpoint()
-        note = self.note(step, recent, constant_psnr)
+        if not self.curve or self.curve[-1]["step"] != self.step:
+            self._record_curve()
+        if self.saved_step != self.step:
+            self._checkpoint()
+        note = self.note(self.step, self.recent, constant_psnr)
         if note:
             tqdm.write(f"note: {note}", file=sys.stderr)
-        return LoopResult(step, elapsed, curve, timers, note)
+        return LoopResult(self.step, self.elapsed, self.curve, self.timers, note)
+
+    def _resume(self, state: dict) -> None:
+        self.method.load_state_dict(state)
+        if "generator" in state:
+            self.generator.set_state(state["generator"].to(self.generator.get_state().device))
+        self.step, self.elapsed = int(state["step"]), float(state["seconds"])
+        self.curve = state["curve"]
+
+    def _train_step(self) -> dict:
+        """One step, timed: the learning rates, the method's step, the grid's refresh."""
+        begin = time.perf_counter()
+        method, budget = self.method, self.budget
+        fraction = budget.fraction(self.step, self.elapsed)
+        for decay in method.decays:
+            decay.apply(fraction)
+        stats = method.step(self.step, fraction)
+        if not math.isfinite(stats["loss"]):
+            raise self.diverged(self.step)
+        self.step += 1
+        if method.grid is not None and self.step % GRID_EVERY == 0:
+            warmup = self.settings.identity.preset.grid_warmup
+            refresh_grid(method.grid, method.grid_density, budget.fraction(self.step, self.elapsed),
+                         warmup, self.generator)  # fmt: skip
+        spent = time.perf_counter() - begin
+        self.elapsed += spent
+        self.timers["steps_s"] += spent
+        self.recent = [*self.recent[-(RECENT_STEPS - 1) :], float(stats["psnr"])]
+        self.best = max(self.best, float(np.mean(self.recent)))
+        return stats
+
+    def _check_collapse(self) -> None:
+        """Stop a run that, well into its budget, never beat a constant colour."""
+        if (
+            self.step >= COLLAPSE_STEPS
+            and self.budget.fraction(self.step, self.elapsed) > COLLAPSE_FRACTION
+            and self.best < self.constant_psnr + COLLAPSE_MARGIN_DB
+        ):
+            raise self.collapsed(self.step, self.best, self.constant_psnr)
+
+    def _finite(self) -> bool:
+        return all(bool(torch.isfinite(p).all()) for p in self.method.parameters())
+
+    def _record_curve(self) -> None:
+        """A point of metrics.json's curve (not counted as training time)."""
+        begin = time.perf_counter()
+        if not self._finite():
+            raise self.diverged(self.step)
+        mean = float(np.mean(self.recent)) if self.recent else None
+        fraction = self.budget.fraction(self.step, self.elapsed)
+        point = self.method.curve_point(self.step, fraction, mean)
+        self.curve.append({"seconds": self.elapsed, "step": self.step, **point})
+        self.timers["curve_s"] += time.perf_counter() - begin
+
+    def _checkpoint_due(self) -> bool:
+        if not self.saved_this_run:  # the first one early: Ctrl-C then leaves something
+            first = min(FIRST_CHECKPOINT_S, self.settings.checkpoint_every_s)
+            return (
+                self.step - self.start_step >= FIRST_CHECKPOINT_STEPS
+                or self.elapsed - self.start_elapsed >= first
+            )
+        return self.elapsed - self.last_checkpoint >= self.settings.checkpoint_every_s
+
+    def _checkpoint(self) -> None:
+        """Save the method's state and the loop's (not counted as training time)."""
+        begin = time.perf_counter()
+        if not self._finite():  # never overwrite the last good checkpoint with NaN
+            raise self.diverged(self.step)
+        state = {
+            **self.method.state_dict(),
+            **self.settings.identity.record(),
+            "step": self.step,
+            "seconds": self.elapsed,
+            "budget_s": self.budget.seconds,
+            "curve": self.curve,
+            "generator": self.generator.get_state(),
+            "implementation": impl.implementation(),
+        }
+        save_checkpoint(self.path, state)
+        self.saved_step, self.saved_this_run = self.step, True
+        self.last_checkpoint = self.elapsed
+        self.timers["checkpoints_s"] += time.perf_counter() - begin
 
     def note(self, step: int, recent: list[float], constant_psnr: float) -> str | None:
         """One line when the run ended far below what its budget should give (not an

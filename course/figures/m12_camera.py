@@ -227,9 +227,10 @@ def focal_valleys(deltas, n_points: int, n_cameras: int | None = None, scenes=No
 def valley_key(deltas, n_points: int, n_cameras: int) -> dict:
     """What the valley depends on: the adjustment's code, the scenes and the settings."""
     from .. import impl
-    from .nerf_model import _hash_files
+    from .nerf_model import _hash_files, module_files
 
-    files = [impl.ROOT / "course" / "provided" / "calibration_bound.py",
+    # The adjustment's module where it is now (found by import), and the scenes' makers.
+    files = [*module_files(["course.evaluation.calibration_bound"]),
              impl.ROOT / "data_synthetic" / "building.py",
              impl.ROOT / "data_synthetic" / "scnerf_scenes.py"]  # fmt: skip
     for folder in VALLEY_SCENES.values():

@@ -98,8 +98,8 @@ def _hash_files(paths) -> str:
 
 
 def module_files(names) -> list[Path]:
-    """The source files of the modules ``names`` (dotted), found without importing them;
-    the ones that do not exist are left out."""
+    """The source files of the modules ``names`` (dotted), found without importing them
+    (only their packages); the ones that do not exist are left out."""
     files = []
     for name in names:
         try:
@@ -179,7 +179,8 @@ def _cached(folder: Path, key: dict) -> dict | None:
 def quality_note(metrics: dict, key: dict) -> str | None:
     """One line when the run ended far below what its budget gives, else None: it stopped
     short of its steps, or a run of the default budget (or more) on the default preset
-    ends below :data:`NERF_PSNR_FLOOR`."""
+    ends below :data:`NERF_PSNR_FLOOR`, or else the trainer noted that it ended far below
+    what it could reach (``metrics.json``'s ``note``)."""
     made = metrics.get("iterations")
     if isinstance(made, int) and made < key["steps"]:
         return (
@@ -194,7 +195,16 @@ def quality_note(metrics: dict, key: dict) -> str | None:
             f"far below the about 30 dB this budget gives (floor {NERF_PSNR_FLOOR:g} dB): "
             "something in the implementation or the training is off."
         )
-    return None
+    return _trainers_note(metrics, "the NeRF")
+
+
+def _trainers_note(metrics: dict, what: str) -> str | None:
+    """The trainer's own one-line note in ``metrics`` (``note``: a run that ended far below
+    what it could reach), as a note of the report, or None."""
+    note = metrics.get("note")
+    if not isinstance(note, str) or not note.strip():
+        return None
+    return f"**Note** (the trainer of {what}): {' '.join(note.split())}"
 
 
 def trained_nerf(context, data_dir: Path = NERF_SCENE_DIR) -> TrainedNeRF:
@@ -266,8 +276,9 @@ def _load_or_train(folder: Path, data_dir: Path) -> TrainedNeRF:
         cached = TrainedNeRF(folder, metrics, key, trained=False)
         _say(cached)
         return cached
-    for name in OUTPUTS:
-        path = folder / name
+    # The outputs, and the temporary files of a run killed while writing (the trainer's
+    # atomic writes name them <file>.<pid>.<token>.tmp).
+    for path in [*(folder / name for name in OUTPUTS), *folder.glob("*.tmp")]:
         if path.is_dir():
             shutil.rmtree(path)
         else:

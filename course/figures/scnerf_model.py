@@ -40,7 +40,13 @@ from pathlib import Path
 from data_synthetic import SCNERF_FORWARD_DIR
 
 from .. import impl
-from .nerf_model import _hash_files, complete_run, module_files, steps_from_env
+from .nerf_model import (
+    _hash_files,
+    _trainers_note,
+    complete_run,
+    module_files,
+    steps_from_env,
+)
 
 # Steps of each run: about a minute each on an idle 2-core laptop with the cpu preset
 # (evaluation comes on top); a step of the full run does more (the camera, the projected
@@ -52,7 +58,7 @@ SCNERF_PRESET = "cpu"
 # training time only (``curve_every_s``), so the interval is chosen from the run's
 # expected time, steps / this: about CURVE_POINTS points on such a machine, more on a
 # slower one.
-EXPECTED_STEPS_PER_SECOND = {"frozen": 400 / 60, "full": 300 / 60}
+EXPECTED_STEPS_PER_SECOND = {run: steps / 60.0 for run, steps in SCNERF_STEPS.items()}
 # The frozen run reaches about 20-21 dB on the test views after its default budget; a run
 # of that budget (or more) that ends below this floor says so, in one line.
 SCNERF_PSNR_FLOOR = 18.0
@@ -261,7 +267,8 @@ def _cached(folder: Path, key: dict) -> dict | None:
 def quality_note(run: TrainedSCNeRF) -> str | None:
     """One line when ``run`` ended far below what its budget gives, else None: it stopped
     short of its steps, or a run of the default budget (or more) on the default preset
-    ends below :data:`SCNERF_PSNR_FLOOR`."""
+    ends below :data:`SCNERF_PSNR_FLOOR`, or else the trainer noted that it ended far below
+    what it could reach (``metrics.json``'s ``note``)."""
     metrics, key = run.metrics, run.key
     made = metrics.get("iterations")
     if isinstance(made, int) and made < key["steps"]:
@@ -278,7 +285,7 @@ def quality_note(run: TrainedSCNeRF) -> str | None:
             f"20-21 dB with the camera frozen; floor {SCNERF_PSNR_FLOOR:g} dB): something "
             "in the implementation or the training is off."
         )
-    return None
+    return _trainers_note(metrics, f"the self-calibration run `{run.run}`")
 
 
 def _say(run: TrainedSCNeRF) -> None:
@@ -313,8 +320,9 @@ def _load_or_train(root: Path, run: str, data_dir: Path) -> TrainedSCNeRF:
         cached = TrainedSCNeRF(run, folder, data_dir, metrics, key, trained=False)
         _say(cached)
         return cached
-    for name in OUTPUTS:
-        path = folder / name
+    # The outputs, and the temporary files of a run killed while writing (the trainer's
+    # atomic writes name them <file>.<pid>.<token>.tmp).
+    for path in [*(folder / name for name in OUTPUTS), *folder.glob("*.tmp")]:
         if path.is_dir():
             shutil.rmtree(path)
         else:

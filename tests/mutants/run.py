@@ -41,6 +41,9 @@ from . import MUTANTS, Mutant
 ROOT = Path(__file__).resolve().parents[2]
 WARM_SCRIPT = Path(__file__).resolve().with_name("warm.py")
 GRADING_TIMEOUT_S = 900.0  # a whole grading; the autograder's limit per test is --test-timeout
+# The autograder's limit per test in a mutant's grading. No mutant hangs: a limit that a
+# slow test could reach on a loaded machine would turn its message into "timed out".
+MUTANT_TEST_TIMEOUT_S = 300.0
 
 
 def mutated_source(mutant: Mutant, root: Path = ROOT) -> str:
@@ -96,6 +99,7 @@ class WarmRun:
     foreign: list[str]  # modules of the project it loaded from outside its tree
     timed_out: bool = False
     error: str = ""
+    cpu_s: float = 0.0  # user and system time of the run's process
 
 
 class WarmGrader:
@@ -158,14 +162,22 @@ class WarmGrader:
                     raise RuntimeError("the warm grader has ended")
                 number = next(self._ids)
                 self._waiting[number] = future
-                request = {"id": number, "tree": str(Path(tree).resolve()), "args": list(args),
-                           "log": str(log), "report": str(report), "timeout_s": timeout_s}  # fmt: skip
+                request = {
+                    "id": number,
+                    "tree": str(Path(tree).resolve()),
+                    "args": list(args),
+                    "log": str(log),
+                    "report": str(report),
+                    "timeout_s": timeout_s,
+                }
                 self.process.stdin.write(json.dumps(request) + "\n")
                 self.process.stdin.flush()
             reply = future.result()
             output = log.read_text(errors="replace") if log.is_file() else ""
             foreign = json.loads(report.read_text())["foreign"] if report.is_file() else []
-        return WarmRun(reply["returncode"], output, foreign, reply["timed_out"], reply["error"])
+        return WarmRun(
+            reply["returncode"], output, foreign, reply["timed_out"], reply["error"], reply["cpu_s"]
+        )
 
     def run_grader(
         self,
@@ -224,6 +236,7 @@ class Outcome:
     messages: dict[int, list[str]] = field(default_factory=dict)  # failure messages
     error: str = ""
     seconds: float = 0.0  # wall time of its grading
+    slowest_s: float = 0.0  # the longest of its tests (results.json's execution_time)
 
     def lost(self, module: int) -> float:
         return self.possible.get(module, 0.0) - self.earned.get(module, 0.0)
@@ -248,7 +261,7 @@ def grade_mutant(
     mutant: Mutant,
     root: Path = ROOT,
     scope: str = "module",
-    timeout_s: float = 30.0,
+    timeout_s: float = MUTANT_TEST_TIMEOUT_S,
     single_threaded: bool = False,
     grader: WarmGrader | None = None,
 ) -> Outcome:
@@ -291,6 +304,7 @@ def grade_mutant(
             outcome.earned[module] = outcome.earned.get(module, 0.0) + test["score"]
             if test["status"] != "passed":
                 outcome.messages.setdefault(module, []).append(test["output"])
+            outcome.slowest_s = max(outcome.slowest_s, test.get("execution_time", 0.0))
     return outcome
 
 
@@ -300,13 +314,13 @@ def grade_all(
     jobs: int = 2,
     scope: str = "module",
     warm: bool = True,
+    grader: WarmGrader | None = None,
 ) -> list[Outcome]:
-    """Grade ``mutants``, ``jobs`` at a time: forked from one :class:`WarmGrader`
-    (``warm``), else each in a fresh python."""
+    """Grade ``mutants``, ``jobs`` at a time: forked from ``grader``, or from a
+    :class:`WarmGrader` of their own (``warm``), else each in a fresh python."""
     single_threaded = jobs > 1
     with contextlib.ExitStack() as stack:
-        grader = None
-        if warm:
+        if grader is None and warm:
             grader = stack.enter_context(WarmGrader(grading_env(single_threaded)))
 
         def grade(mutant: Mutant) -> Outcome:
@@ -354,7 +368,7 @@ def detail_lines(outcomes: list[Outcome]) -> list[str]:
             f"module {m.module} {m.id}: -{o.lost(m.module):g} of {o.possible.get(m.module, 0):g}"
             f", {verdict}"
             + (f"; elsewhere: {elsewhere}" if elsewhere else "")
-            + f" ({o.seconds:.1f} s)"
+            + f" ({o.seconds:.1f} s, slowest test {o.slowest_s:.1f} s)"
         )
     return lines
 

@@ -23,14 +23,16 @@ Protocol, one JSON object a line. Requests on stdin:
 run ``pytest ARGS`` in ``DIR``, its output into ``PATH``; ``report`` receives
 ``{"foreign": [...]}``. Replies on stdout: ``{"ready": true, "preloaded": [...]}`` once,
 then one per grading as it ends, in any order:
-``{"id": 1, "returncode": 0, "timed_out": false, "error": ""}`` (a negative returncode is
-the signal that ended it; past ``timeout_s`` the grading is killed). The server ends when
+``{"id": 1, "returncode": 0, "timed_out": false, "error": "", "cpu_s": 2.5}`` (a negative
+returncode is the signal that ended it; past ``timeout_s`` the grading is killed;
+``cpu_s``: its user and system time). The server ends when
 its stdin closes and its gradings have ended.
 """
 
 from __future__ import annotations
 
 import atexit
+import gc
 import importlib
 import importlib.metadata
 import json
@@ -42,7 +44,9 @@ import time
 import traceback
 
 # What the autograder's modules import (course/tests, course/provided, solutions,
-# data_synthetic), and pytest with the plugins it loads itself: the slow imports.
+# data_synthetic), the slow ones: torch's optimisers import torch._dynamo (and SymPy) the
+# first time they step, a second of CPU. pytest's own plugins and those it finds
+# installed (entry points ``pytest11``) are added by :func:`preload`.
 PRELOAD = (
     "numpy",
     "scipy.linalg",
@@ -55,6 +59,8 @@ PRELOAD = (
     "torch",
     "torch.nn",
     "torch.nn.functional",
+    "torch.optim",
+    "torch._dynamo",
     "cv2",
     "threadpoolctl",
     "tqdm.auto",
@@ -66,8 +72,16 @@ DEFAULT_TIMEOUT_S = 900.0
 
 
 def preload() -> list[str]:
-    """Import PRELOAD and pytest's plugins (entry points ``pytest11``); what was imported."""
+    """Import PRELOAD and pytest's plugins; what was imported. Then the objects made so far
+    are frozen out of the garbage collector: a grading's collections then scan its own
+    objects only, not torch's (pytest collects twice at its end; each would take 0.2 s)."""
     names = list(PRELOAD)
+    try:
+        from _pytest.config import default_plugins
+
+        names += [f"_pytest.{name}" for name in default_plugins]
+    except ImportError:
+        pass
     names += [entry.module for entry in importlib.metadata.entry_points(group="pytest11")]
     done = []
     for name in dict.fromkeys(names):
@@ -76,6 +90,8 @@ def preload() -> list[str]:
         except Exception:  # noqa: BLE001 -- not installed: the grading imports it, if at all
             continue
         done.append(name)
+    gc.collect()
+    gc.freeze()
     return done
 
 
@@ -145,7 +161,7 @@ class Server:
         loaded = project_modules()
         if loaded:  # never: this server imports nothing of the project
             self.reply({"id": request["id"], "returncode": None, "timed_out": False,
-                        "error": f"the warm parent has loaded {loaded}"})  # fmt: skip
+                        "error": f"the warm parent has loaded {loaded}", "cpu_s": 0.0})  # fmt: skip
             return
         sys.stdout.flush()
         sys.stderr.flush()
@@ -172,14 +188,15 @@ class Server:
     def reap(self) -> None:
         while self.children:
             try:
-                pid, status = os.waitpid(-1, os.WNOHANG)
+                pid, status, usage = os.wait4(-1, os.WNOHANG)
             except ChildProcessError:
                 return
             if pid == 0:
                 break
             request, _ = self.children.pop(pid)
             self.reply({"id": request["id"], "returncode": os.waitstatus_to_exitcode(status),
-                        "timed_out": pid in self.killed, "error": ""})  # fmt: skip
+                        "timed_out": pid in self.killed, "error": "",
+                        "cpu_s": round(usage.ru_utime + usage.ru_stime, 3)})  # fmt: skip
             self.killed.discard(pid)
         now = time.monotonic()
         for pid, (_, deadline) in self.children.items():
