@@ -9,7 +9,7 @@ commands (release, gradescope, grade-batch) are not offered.
 
 This module only dispatches: :data:`COMMANDS` lists the commands, each a module of
 ``course/commands/`` that holds its options (one dataclass, from which
-``course.commands.options`` makes the command line), its checks and its
+``course.options`` makes the command line), its checks and its
 ``run(options)``; :func:`main` parses, builds the options (their checks run), runs the
 command, and turns a bad input into one line on stderr and exit status 2.
 """
@@ -21,21 +21,24 @@ import importlib
 import sys
 
 from . import impl
-from .commands.options import Command, add_command, from_namespace
+from .options import Command, add_command, from_namespace
 
 # The reference is here: the instructor's tree, not a student release.
 REFERENCE = impl.has_reference()
 
 # The modules of course/commands/, in the order ``course --help`` lists their commands.
-# The instructor's import course.instructor, which a student release lacks: they are
-# offered only where the reference is.
+# The instructor's commands (release, gradescope, grade-batch) are in course.instructor,
+# which a student release lacks: they are offered only where the reference is.
 COMMANDS = ("figures", "grade", "data", "sfm", "nerf", "scnerf")
-INSTRUCTOR_COMMANDS = ("release", "gradescope", "grade_batch")
 
 
 def commands() -> list[Command]:
-    names = COMMANDS + (INSTRUCTOR_COMMANDS if REFERENCE else ())
-    return [importlib.import_module(f"course.commands.{name}").COMMAND for name in names]
+    found = [importlib.import_module(f"course.commands.{name}").COMMAND for name in COMMANDS]
+    if REFERENCE:
+        from .instructor.commands import COMMANDS as INSTRUCTOR_COMMANDS
+
+        found += INSTRUCTOR_COMMANDS
+    return found
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -4,7 +4,7 @@ Each case runs ``course.cli.main`` in this process on a small Blender scene (a f
 of the bundled one) and checks the exit status, that the message is one line naming what
 is wrong, and that the dataset folder is unchanged. Every training run is given
 ``--preset tiny --iterations 1`` so that a check that is missing costs seconds, not the
-default budget. Also here: the options machinery (``course.commands.options``), the
+default budget. Also here: the options machinery (``course.options``), the
 readers' checks behind the commands (rigid poses, images of every kind converted to
 RGBA) and the correspondences' cache.
 """

@@ -75,6 +75,7 @@ def outcomes(warm_grader):
 def test_every_mutant_loses_points_and_is_named(outcomes, record_property):
     # Printed at the end of the session (tests/conftest.py), from any pytest-xdist worker.
     record_property("mutation score", score_table(outcomes))
+    assert len(outcomes) == len(MUTANTS) > 0  # every row was graded
     phrases = {m.phrase for m in MUTANTS}
     bad = [
         line

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 from course import cli
 from course.data import correspondences as matching
 from course.data.blender import load_blender
-from course.engine import nerf_train, scnerf_train
+from course.engine import render, scnerf_train
 from course.engine.loop import TrainingError
 from course.engine.scnerf_train import SCTrainOptions, camera_frame_rays, train
 from course.evaluation.alignment import Similarity
@@ -234,12 +234,12 @@ def test_nerf_render_of_a_self_calibration_checkpoint_uses_the_learned_camera(sh
     given = json.loads((Path(short_run_data(short_run)) / "transforms_train.json").read_text())
     learned = json.loads((out / "camera.json").read_text())
     assert learned["fl_x"] != pytest.approx(given["fl_x"], abs=1e-4)  # the camera moved
-    again = nerf_train.render(out / "checkpoint.pt", tmp_path / "render", progress=False)
+    again = render.render(out / "checkpoint.pt", tmp_path / "render", progress=False)
     # The views the training run scored, with the camera it learned: the same scores.
     assert again["test_psnr"] == pytest.approx(metrics["test_psnr"], abs=1e-4)
     assert again["test_psnr_per_view"] == pytest.approx(metrics["test_psnr_per_view"], abs=1e-4)
     with pytest.raises(TrainingError, match="self-calibration checkpoint.*--orbit"):
-        nerf_train.render(out / "checkpoint.pt", tmp_path / "orbit", orbit=True, progress=False)
+        render.render(out / "checkpoint.pt", tmp_path / "orbit", orbit=True, progress=False)
 
 
 def test_correspondences_are_in_the_pixel_frame_of_K(dataset, tmp_path):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from course import impl
 from course.commands.checks import writable_folder
-from course.commands.options import Command, option
+from course.options import Command, option
 
 
 @dataclass(frozen=True)

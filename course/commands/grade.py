@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from course import impl
-from course.commands.options import Command, option
+from course.options import Command, option
 
 
 @dataclass(frozen=True)

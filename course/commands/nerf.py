@@ -13,8 +13,8 @@ from pathlib import Path
 
 from course import impl
 from course.commands.checks import image_size_for_ssim, outside_data, writable_folder
-from course.commands.options import Command
 from course.engine.nerf_options import RenderOptions, TrainOptions
+from course.options import Command
 
 CHECKPOINT = "checkpoint.pt"  # course.engine.nerf_train.CHECKPOINT
 
@@ -68,9 +68,9 @@ def render(options: RenderOptions) -> int:
                    "give --data)")
             )  # fmt: skip
         check_dataset(data, options.out, downscale, splits=("test",))
-        metrics = nerf_train.render(
-            options.checkpoint, options.out, data=options.data, orbit=options.orbit
-        )
+        from course.engine.render import render
+
+        metrics = render(options.checkpoint, options.out, data=options.data, orbit=options.orbit)
     except nerf_train.TrainingError as error:
         raise ValueError(str(error)) from None
     print(f"test PSNR {metrics['test_psnr']:.2f} dB, SSIM {metrics['test_ssim']:.3f}")

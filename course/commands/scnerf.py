@@ -12,8 +12,8 @@ from pathlib import Path
 
 from course.commands.checks import image_size_for_ssim
 from course.commands.nerf import check_dataset
-from course.commands.options import Command
 from course.engine.scnerf_options import SCTrainOptions
+from course.options import Command
 
 CHECKPOINT = "checkpoint.pt"  # course.engine.scnerf_train.CHECKPOINT
 

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from course.commands.checks import writable_folder
-from course.commands.options import Command, option
 from course.engine.sfm_options import SfMOptions
+from course.options import Command, option
 
 
 @dataclass(frozen=True)

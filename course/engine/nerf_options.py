@@ -1,5 +1,5 @@
 """The options of ``course nerf train`` and ``course nerf render``, and the ones the
-self-calibrating trainer shares, each written once (``course.commands.options``).
+self-calibrating trainer shares, each written once (``course.options``).
 
 They live apart from ``course.engine.nerf_train`` so that the command line is built
 without importing torch; ``course.engine.nerf_train`` re-exports :class:`TrainOptions`.
@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from course.commands.options import at_least, check_options, option, positive
 from course.engine.nerf_config import PRESETS
+from course.options import at_least, check_options, option, positive
 
 PRESET_CHOICES = tuple(PRESETS)
 

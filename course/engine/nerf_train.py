@@ -37,11 +37,9 @@ from course import impl
 from course.engine.loop import (
     LoopSettings,
     RunIdentity,
-    TrainingError,
     TrainingLoop,
     preset_decay,
     save_checkpoint,  # noqa: F401 (the tests import it from here)
-    trainer_of,
 )
 from course.engine.loop import load_checkpoint as _load_checkpoint
 from course.engine.nerf_config import PRESETS, Preset
@@ -601,35 +599,5 @@ def train(options: TrainOptions) -> dict:
                 progress=options.progress,
             )  # fmt: skip
         )
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    return metrics
-
-
-def render(checkpoint: Path, out: Path, data: Path | None = None, orbit: bool = False,
-           progress: bool = True) -> dict:  # fmt: skip
-    """``course nerf render``: the test views (and an orbit GIF) of a trained model.
-
-    A self-calibration checkpoint (``course scnerf train``) renders its held-out views with
-    the camera it learned (intrinsics, distortion, ray offsets, the poses aligned), as its
-    training run scored them; ``get_rays`` on the dataset's camera would be another camera.
-    """
-    device = pick_device()
-    state = load_checkpoint(checkpoint, device)
-    preset, coarse, fine, grid = models_from_checkpoint(state, device)
-    data = Path(data) if data is not None else Path(state["data"])
-    if trainer_of(state) == "scnerf":
-        if orbit:
-            raise TrainingError(
-                f"{checkpoint} is a self-calibration checkpoint (course scnerf train): its rays "
-                "come from the camera it learned, and an orbit has none; render without --orbit"
-            )
-        from course.engine.scnerf_train import checkpoint_test_views
-
-        views = checkpoint_test_views(state, data, device)
-    else:
-        views = load_views(data, "test", device, state.get("downscale", 1))
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    metrics = write_renders(out, views, coarse, fine, grid, preset, orbit=orbit, progress=progress)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics

@@ -1,4 +1,4 @@
-"""The options of ``course scnerf train``, written once (``course.commands.options``).
+"""The options of ``course scnerf train``, written once (``course.options``).
 
 They live apart from ``course.engine.scnerf_train`` so that the command line is built
 without importing torch; ``course.engine.scnerf_train`` re-exports them.
@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from course.commands.options import check_options, option
 from course.engine.nerf_options import (
     data_option,
     iterations_option,
@@ -19,6 +18,7 @@ from course.engine.nerf_options import (
     resume_option,
     seed_option,
 )
+from course.options import check_options, option
 
 STAGE_CHOICES = ("camera", "distortion", "prd")
 DEFAULT_SCHEDULE = (0.1, 0.15, 0.2)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from course.commands.options import check_options, option, positive
+from course.options import check_options, option, positive
 
 # course.data.features.CONTRAST_THRESHOLD (COLMAP's); that module loads OpenCV, and a
 # test checks that the two agree.
