@@ -12,6 +12,9 @@ process gives, and that gradings forked from one parent share nothing.
 from __future__ import annotations
 
 import dataclasses
+import json
+import subprocess
+import sys
 
 import pytest
 
@@ -24,6 +27,7 @@ from tests.mutants.run import (
     grading_env,
     mutated_source,
     score_table,
+    student_tree,
 )
 
 from .helpers import ROOT
@@ -103,6 +107,36 @@ def test_a_warm_grading_is_the_grading_of_a_fresh_process(mutant_id, outcomes):
     assert not cold.error and not warm.error, (cold.error, warm.error)
     assert (warm.earned, warm.possible) == (cold.earned, cold.possible)
     assert warm.messages == cold.messages
+
+
+ENV_PROBE = """
+import json
+import os
+
+import course  # what it sets in the environment, it sets before torch loads
+
+
+def test_environment():
+    env = {k: v for k, v in os.environ.items() if k != "PYTEST_CURRENT_TEST"}
+    with open("environment.json", "w") as out:
+        json.dump(env, out)
+"""
+
+
+def test_a_warm_grading_sees_the_environment_of_a_fresh_one(warm_grader, tmp_path):
+    seen = {}
+    for how in ("warm", "cold"):
+        tree = student_tree(ROOT, tmp_path / how)
+        (tree / "test_env_probe.py").write_text(ENV_PROBE)
+        args = ["test_env_probe.py", "-q", "-p", "no:cacheprovider"]
+        if how == "warm":
+            assert warm_grader.run(tree, args).returncode == 0
+        else:
+            command = [sys.executable, "-m", "pytest", *args]
+            env = grading_env(single_threaded=True)
+            subprocess.run(command, cwd=tree, env=env, check=True, capture_output=True)
+        seen[how] = json.loads((tree / "environment.json").read_text())
+    assert seen["warm"] == seen["cold"], set(seen["warm"].items()) ^ set(seen["cold"].items())
 
 
 # A test file run in the warm parent's children: each finds the project's packages

@@ -34,7 +34,7 @@ COMMAND = Command(
     name="figures",
     help="render every figure and figures/REPORT.md on the bundled data",
     description=(
-        "Render the figures of every module (1 to 11) on the bundled synthetic data "
+        "Render the figures of every module (1 to 13) on the bundled synthetic data "
         "with the student's code in course/"
         + (" (or, with --solutions, the reference in solutions/)" if impl.has_reference() else "")
         + ", and write them as OUT/NN_*.png with OUT/REPORT.md (the tables, "

@@ -37,11 +37,12 @@ def check_dataset(data: Path, out: Path, downscale: int, splits=("train", "test"
 def train(options: TrainOptions) -> int:
     """``course nerf train``."""
     from course.engine import nerf_train
+    from course.engine.loop import TrainingError
 
     check_dataset(options.data, options.out, options.downscale)
     try:
         metrics = nerf_train.train(options)
-    except nerf_train.TrainingError as error:
+    except TrainingError as error:
         raise ValueError(str(error)) from None
     print(
         f"trained {metrics['iterations']} steps in {metrics['seconds']:.0f} s "
@@ -56,6 +57,7 @@ def train(options: TrainOptions) -> int:
 def render(options: RenderOptions) -> int:
     """``course nerf render``."""
     from course.engine import nerf_train
+    from course.engine.loop import TrainingError
 
     try:
         state = nerf_train.load_checkpoint(options.checkpoint, "cpu")
@@ -71,7 +73,7 @@ def render(options: RenderOptions) -> int:
         from course.engine.render import render
 
         metrics = render(options.checkpoint, options.out, data=options.data, orbit=options.orbit)
-    except nerf_train.TrainingError as error:
+    except TrainingError as error:
         raise ValueError(str(error)) from None
     print(f"test PSNR {metrics['test_psnr']:.2f} dB, SSIM {metrics['test_ssim']:.3f}")
     out = options.out

@@ -42,7 +42,8 @@ def check_ground_truth(data: Path, found: dict) -> None:
 
 def train(options: SCTrainOptions) -> int:
     """``course scnerf train``."""
-    from course.engine import nerf_train, scnerf_train
+    from course.engine import scnerf_train
+    from course.engine.loop import TrainingError
 
     found = check_dataset(options.data, options.out, 1)
     training = found["train"]
@@ -50,7 +51,7 @@ def train(options: SCTrainOptions) -> int:
     check_ground_truth(options.data, found)
     try:
         metrics = scnerf_train.train(options)
-    except nerf_train.TrainingError as error:
+    except TrainingError as error:
         raise ValueError(str(error)) from None
     nan = float("nan")
     line = (

@@ -10,9 +10,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from course.engine.loop import trainer_of
+from course.engine.loop import TrainingError, trainer_of
 from course.engine.nerf_train import (
-    TrainingError,
     load_checkpoint,
     load_views,
     models_from_checkpoint,

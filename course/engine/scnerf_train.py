@@ -7,7 +7,7 @@ step of its own (:class:`SCNeRFMethod`) whose rays are made by the student's
 loss reaches the camera, plus the projected ray distance on correspondences and the
 curriculum (module 13):
 
-1. **Data**: a self-calibration dataset (``COURSE_SPEC.md``): ``transforms_train.json``
+1. **Data**: a self-calibration dataset (``docs/formats.md``): ``transforms_train.json``
    and ``transforms_test.json`` hold the initial camera (``fl_x, fl_y, cx, cy, k1, k2``,
    the poses), ``ground_truth.json``, when present, the truth. ``--init given`` starts
    from the transforms; ``--init self`` from the paper's start without COLMAP: focal

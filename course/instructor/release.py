@@ -36,19 +36,10 @@ from pathlib import Path
 from course import impl
 from course.instructor.submission import run_grader
 
-# Modules of course/ for instructors only: building the release and the autograders.
-INSTRUCTOR_ONLY = (
-    "course/instructor/release.py",
-    "course/instructor/gradescope.py",
-    "course/instructor/grade_batch.py",
-    "course/instructor/submission.py",
-    "course/instructor/templates",
-    # The instructor's commands' glue (course/cli.py offers them only with the reference).
-    "course/commands/release.py",
-    "course/commands/gradescope.py",
-    "course/commands/grade_batch.py",
-)
-COPIED = ("course", "data_synthetic")  # as they are, minus INSTRUCTOR_ONLY
+# The instructor's package (this one) is never released: the release is the course
+# package minus course/instructor/, plus the set-up script that runs before it is installed.
+INSTRUCTOR_ONLY = ("course/instructor",)
+COPIED = ("course", "data_synthetic", "tools")  # as they are, minus INSTRUCTOR_ONLY
 # The pages of docs/ a student needs (the others are for instructors and maintainers).
 STUDENT_DOCS = ("docs/conventions.md", "docs/formats.md")
 TEMPLATES = Path(__file__).parent / "templates"

@@ -14,5 +14,5 @@ The other packages of ``course`` serve other readers: ``course.data`` (formats a
 features), ``course.engine`` (what the commands run: trainers, ``course sfm``),
 ``course.evaluation`` (scores against ground truth), ``course.figures`` (the instructor's
 report) and ``course.instructor`` (release and grading tools, never released).
-See ``docs/architecture.md``.
+The project's docs (``docs/architecture.md``, in the instructor's tree) draw the whole layout.
 """

@@ -46,7 +46,7 @@ MUTANTS = [
         find="    rays_d = directions @ c2w[:3, :3].T\n",
         replace="    rays_d = torch.nn.functional.normalize(directions @ c2w[:3, :3].T, dim=-1)\n",
         phrase="rays_d is normalised",
-        mistake="unit ray directions (the spec keeps camera-frame z = -1)",
+        mistake="unit ray directions (the docstring keeps camera-frame z = -1)",
     ),
     Mutant(
         id="rays-origin-not-broadcast",

@@ -107,11 +107,16 @@ class WarmGrader:
     SciPy, torch and pytest once: each run is a fresh process but for those imports.
 
     Its environment, ``env`` (default: :func:`grading_env`), is the environment of every
-    run. Several threads may call :meth:`run` at once; the runs go on side by side.
+    run, with what ``import course`` would set before torch loads. Several threads may
+    call :meth:`run` at once; the runs go on side by side.
     """
 
     def __init__(self, env: dict[str, str] | None = None, python: str | None = None):
         self.env = grading_env() if env is None else dict(env)
+        # What `import course` does before torch loads (course.provided.threads.
+        # wait_passively): in a fresh grading course comes first; here torch does, so the
+        # setting is made for it in advance.
+        self.env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         self.process = subprocess.Popen(
             [python or sys.executable, str(WARM_SCRIPT)],
             stdin=subprocess.PIPE,

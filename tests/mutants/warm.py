@@ -13,10 +13,10 @@ each grading lists the modules of the project it loaded from outside its tree (t
 should be none). Whatever a grading does to a module it imported (a mutant's edits, an
 attribute set on ``numpy``) ends with its process: a fork shares nothing back.
 
-The environment of a grading is the server's own (thread counts, for one, are read when
-NumPy and torch load, here). Each grading runs in its tree as its working directory, the
-tree first on ``sys.path`` (what ``python -m`` puts there), stdin from ``/dev/null`` and
-stdout and stderr into one file.
+The environment of a grading is the one the server was started with (thread counts, for
+one, are read when NumPy and torch load, here). Each grading runs in its tree as its
+working directory, the tree first on ``sys.path`` (what ``python -m`` puts there), stdin
+from ``/dev/null``, stdout and stderr into one file.
 
 Protocol, one JSON object a line. Requests on stdin:
 ``{"id": 1, "tree": DIR, "args": [...], "log": PATH, "report": PATH, "timeout_s": 900}``:
@@ -25,8 +25,8 @@ run ``pytest ARGS`` in ``DIR``, its output into ``PATH``; ``report`` receives
 then one per grading as it ends, in any order:
 ``{"id": 1, "returncode": 0, "timed_out": false, "error": "", "cpu_s": 2.5}`` (a negative
 returncode is the signal that ended it; past ``timeout_s`` the grading is killed;
-``cpu_s``: its user and system time). The server ends when
-its stdin closes and its gradings have ended.
+``cpu_s``: its user and system time). The server ends when its stdin closes and its
+gradings have ended.
 """
 
 from __future__ import annotations
@@ -205,7 +205,14 @@ class Server:
                 self.killed.add(pid)
 
     def serve(self) -> None:
-        self.reply({"ready": True, "preloaded": preload(), "pid": os.getpid()})
+        # The environment the gradings get is the one this server was started with: what
+        # the preloaded modules set in it (cv2, torch._dynamo do) is taken back, as a fresh
+        # grading has it only once it imports them.
+        environment = dict(os.environ)
+        preloaded = preload()
+        os.environ.clear()
+        os.environ.update(environment)
+        self.reply({"ready": True, "preloaded": preloaded, "pid": os.getpid()})
         pending = b""
         reading = True
         while reading or self.children:
