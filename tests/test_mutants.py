@@ -89,10 +89,23 @@ def test_every_mutant_loses_points_and_is_named(outcomes, record_property):
     assert not bad, "\n".join(bad)
 
 
-@pytest.mark.parametrize("mutant_id", ["squared-sampson", "nlpnp-quaternion-not-normalised"])
-def test_a_bug_costs_points_once(mutant_id, warm_grader):
-    (mutant,) = [m for m in MUTANTS if m.id == mutant_id]
-    outcome = grade_mutant(mutant, ROOT, scope="all", grader=warm_grader)
+def _by_id(ids):
+    return [m for m in MUTANTS if m.id in ids]
+
+
+BUG_ONCE = ("squared-sampson", "nlpnp-quaternion-not-normalised")
+
+
+@pytest.fixture(scope="module")
+def graded_everywhere(warm_grader):
+    """The mutants of BUG_ONCE, each graded by the whole autograder (side by side)."""
+    graded = grade_all(_by_id(BUG_ONCE), ROOT, jobs=2, scope="all", grader=warm_grader)
+    return {o.mutant.id: o for o in graded}
+
+
+@pytest.mark.parametrize("mutant_id", BUG_ONCE)
+def test_a_bug_costs_points_once(mutant_id, graded_everywhere):
+    outcome = graded_everywhere[mutant_id]
     assert not outcome.error, outcome.error
     assert outcome.loses_points(), detail_lines([outcome])
     assert outcome.costs_elsewhere() == {}, detail_lines([outcome])
@@ -100,10 +113,19 @@ def test_a_bug_costs_points_once(mutant_id, warm_grader):
 
 # One mutant of module 1 (NumPy only) and one of module 11, whose tests step torch's
 # optimiser: the most the warm parent's imports could change.
-@pytest.mark.parametrize("mutant_id", ["squared-sampson", "density-negative"])
-def test_a_warm_grading_is_the_grading_of_a_fresh_process(mutant_id, outcomes):
+COLD = ("squared-sampson", "density-negative")
+
+
+@pytest.fixture(scope="module")
+def graded_cold():
+    """The mutants of COLD, each graded in a fresh ``python -m pytest`` (side by side)."""
+    return {o.mutant.id: o for o in grade_all(_by_id(COLD), ROOT, jobs=2, warm=False)}
+
+
+@pytest.mark.parametrize("mutant_id", COLD)
+def test_a_warm_grading_is_the_grading_of_a_fresh_process(mutant_id, outcomes, graded_cold):
     (warm,) = [o for o in outcomes if o.mutant.id == mutant_id]
-    cold = grade_mutant(warm.mutant, ROOT, single_threaded=True)  # python -m pytest
+    cold = graded_cold[mutant_id]
     assert not cold.error and not warm.error, (cold.error, warm.error)
     assert (warm.earned, warm.possible) == (cold.earned, cold.possible)
     assert warm.messages == cold.messages
