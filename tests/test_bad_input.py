@@ -184,6 +184,32 @@ def test_a_read_only_out_is_refused_before_training(inside, scene, tmp_path, cou
     assert list(locked.iterdir()) == []
 
 
+@pytest.mark.parametrize("command", ["nerf", "scnerf"])
+def test_an_unwritable_out_is_refused_before_training_even_as_root(
+    command, scene, tmp_path, course, monkeypatch
+):
+    """The same refusal where permissions cannot show it (root writes anywhere): the
+    folder's file system refuses writes, as a read-only mount or a full disk does."""
+    import tempfile
+
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    real = tempfile.TemporaryFile
+
+    def refuse(*args, dir=None, **kwargs):
+        if dir is not None and Path(dir) == locked:
+            raise OSError(30, "Read-only file system")
+        return real(*args, dir=dir, **kwargs)
+
+    monkeypatch.setattr(tempfile, "TemporaryFile", refuse)
+    out = locked / "run"
+    line = course(command, "train", "--data", scene, "--out", out, *TINY).line()
+    assert line == (
+        f"course {command}: --out {out}: cannot write into {locked}/ (Read-only file system)"
+    )
+    assert list(locked.iterdir()) == []
+
+
 def test_the_write_check_leaves_nothing_behind(tmp_path):
     from course.commands.checks import writable_folder
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from course.data.files import temporary_path
 from course.engine import loop as loop_module
 from course.engine.loop import (
     FIRST_CHECKPOINT_STEPS,
@@ -30,7 +31,6 @@ from course.engine.loop import (
     dataset_fingerprint,
     load_checkpoint,
     save_checkpoint,
-    temporary_path,
 )
 from course.engine.nerf_config import PRESETS
 

@@ -26,20 +26,19 @@ import torch
 
 from course.cli import main
 from course.data.blender import load_blender
+from course.engine.loop import TrainingError, save_checkpoint
 from course.engine.nerf_config import PRESETS
 from course.engine.nerf_train import (
     CHECKPOINT,
     CHECKPOINT_KEYS,
-    TrainingError,
     TrainOptions,
     load_checkpoint,
     models_from_checkpoint,
     orbit_poses,
-    render,
-    save_checkpoint,
     scene_cube,
     train,
 )
+from course.engine.render import render
 from course.provided.metrics import image_psnr, psnr
 from data_synthetic import NERF_SCENE_DIR
 from solutions.nerf.model import NeRF

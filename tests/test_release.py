@@ -156,9 +156,13 @@ def test_the_release_holds_no_solution_text(release):
 def test_the_release_has_the_student_files_only(release):
     names = {path.name for path in release.iterdir()}
     assert names == {
-        "course", "notebooks", "data_synthetic", "docs", "pyproject.toml", "Makefile",
+        "course", "notebooks", "data_synthetic", "docs", "tools", "pyproject.toml", "Makefile",
         "README.md", ".gitignore",
     }  # fmt: skip
+    # The release is the course package minus the instructor's, and the set-up script
+    # its Makefile runs before the package is installed.
+    assert not (release / "course" / "instructor").exists()
+    assert [p.name for p in (release / "tools").iterdir()] == ["setup_torch.py"]
     assert not list(release.rglob("solutions*")) and not list(release.rglob("__pycache__"))
     for name in ("release", "gradescope", "grade_batch", "submission"):
         assert not (release / "course" / "provided" / f"{name}.py").exists(), name

@@ -37,7 +37,7 @@ The ``.ply`` cloud is binary little-endian with one vertex per point: ``x y z`` 
 Open3D and CloudCompare open it. ``read_ply`` reads it back (and the ASCII variant).
 
 The writers raise an ``OSError`` that names the file when writing it fails (a full disk,
-a read-only folder): ``course.data.sfm_dataset.write_file``.
+a read-only folder): ``course.data.files.write_file``.
 
 Public API
 ----------
@@ -53,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from course.data.sfm_dataset import write_file
+from course.data.files import write_file
 from course.provided.geometry import quaternion_from_rotation, rotation_from_quaternion
 from course.provided.reconstruction import Reconstruction
 

@@ -47,6 +47,7 @@ import cv2
 import numpy as np
 
 from course.data.features import detect_sift, match_descriptors
+from course.data.files import write_atomically
 
 DEFAULTS = {
     "max_angle_deg": 45.0,
@@ -205,19 +206,22 @@ def load_or_find(cache_path, images, c2w, *, warn=None, **options) -> Correspond
             return stored
     found = find_correspondences(images, c2w, **options)
     cache_path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = cache_path.with_name(cache_path.name + ".tmp.npz")
-    np.savez(
-        temporary,
-        key=key,
-        idx_a=found.idx_a,
-        idx_b=found.idx_b,
-        p_a=found.p_a,
-        p_b=found.p_b,
-        pairs=found.pairs,
-        keypoints=np.array(found.keypoints, dtype=np.int64),
-        upsample=found.upsample,
-    )
-    temporary.replace(cache_path)
+    arrays = {
+        "key": key,
+        "idx_a": found.idx_a,
+        "idx_b": found.idx_b,
+        "p_a": found.p_a,
+        "p_b": found.p_b,
+        "pairs": found.pairs,
+        "keypoints": np.array(found.keypoints, dtype=np.int64),
+        "upsample": found.upsample,
+    }
+
+    def save(file: Path) -> None:
+        with open(file, "wb") as handle:  # a file object: savez would append ".npz" to a name
+            np.savez(handle, **arrays)
+
+    write_atomically(cache_path, save)
     return found
 
 

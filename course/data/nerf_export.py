@@ -67,7 +67,7 @@ from pathlib import Path
 
 import numpy as np
 
-from course.data.sfm_dataset import write_file
+from course.data.files import write_file
 from course.provided.geometry import depth, opencv_to_opengl
 from course.provided.reconstruction import Reconstruction
 

@@ -75,10 +75,8 @@ Public API
     match (counted sparsely: memory grows with the observations, not with
     ``rows x n_images``); ``load_image(i) -> (H, W, 3) uint8``.
 ``write_sfm_dataset(folder, K, rows, *, n_images=None) -> None``
-    write ``calibration.txt`` and ``matching1.txt ... matching{N-1}.txt``.
-``write_file(path, content) -> Path``
-    write text (``\n`` line ends) or bytes; an ``OSError`` (a full disk, say) is raised
-    again with the file's path in its message. Every writer of the SfM outputs uses it.
+    write ``calibration.txt`` and ``matching1.txt ... matching{N-1}.txt`` (through
+    ``course.data.files.write_file``, whose errors name the file).
 """
 
 from __future__ import annotations
@@ -92,13 +90,14 @@ from pathlib import Path
 
 import numpy as np
 
+from course.data.files import write_file
+
 __all__ = [
     "DatasetFormatError",
     "SfMDataset",
     "load_sfm_dataset",
     "read_image",
     "read_image_size",
-    "write_file",
     "write_sfm_dataset",
 ]
 
@@ -660,25 +659,6 @@ def load_sfm_dataset(folder, *, n_images: int | None = None) -> SfMDataset:
 
 
 # ----------------------------------------------------------------------------- writing
-
-
-def write_file(path, content: str | bytes) -> Path:
-    """Write ``content`` into ``path``: text with ``\n`` line ends, or bytes.
-
-    An ``OSError`` raised while writing (a full disk, a read-only folder) is raised again
-    as an ``OSError`` whose message names the file, so that it never reads as a bare "No
-    space left on device".
-    """
-    path = Path(path)
-    try:
-        if isinstance(content, bytes):
-            path.write_bytes(content)
-        else:
-            path.write_text(content, newline="\n")
-    except OSError as error:
-        reason = error.strerror or _first_line(error)
-        raise OSError(f"cannot write {path}: {reason}") from error
-    return path
 
 
 def _format_number(value: float) -> str:

@@ -22,10 +22,10 @@ Trainer from its pipelines the same way):
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import os
-import secrets
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from course import impl
+from course.data.files import temporary_path
 from course.engine.nerf_config import Preset
 
 GRID_EVERY = 16  # steps between two refreshes of the occupancy grid
@@ -142,14 +143,6 @@ class Method(Protocol):
 # --- checkpoints --------------------------------------------------------------------------
 
 
-def temporary_path(path: Path) -> Path:
-    """Where ``path`` is written before the rename: in its folder (a rename across file
-    systems is not atomic), named by this process and a random token, so that two runs
-    writing into one folder never write the same temporary file."""
-    path = Path(path)
-    return path.with_name(f"{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-
-
 def save_checkpoint(path: Path, state: dict) -> None:
     """Write ``state`` to ``path`` atomically: a temporary file, then ``os.replace``.
 
@@ -166,20 +159,14 @@ def save_checkpoint(path: Path, state: dict) -> None:
             torch.save(state, file)
         os.replace(temporary, path)
     except OSError as error:
-        _remove(temporary)
+        with contextlib.suppress(OSError):  # where it could not be made, there is none
+            temporary.unlink(missing_ok=True)
         reason = error.strerror or str(error).splitlines()[0]
         raise CheckpointWriteError(f"could not write the checkpoint {path}: {reason}") from None
     except BaseException:
-        _remove(temporary)
+        with contextlib.suppress(OSError):  # where it could not be made, there is none
+            temporary.unlink(missing_ok=True)
         raise
-
-
-def _remove(path: Path) -> None:
-    """Remove a temporary file if there is one (where it could not be made, there is not)."""
-    try:
-        path.unlink(missing_ok=True)
-    except OSError:
-        pass
 
 
 def load_checkpoint(path: Path, device, required: tuple[str, ...] = LOOP_KEYS) -> dict:
@@ -508,5 +495,4 @@ __all__ = [
     "preset_decay",
     "refresh_grid",
     "save_checkpoint",
-    "temporary_path",
 ]

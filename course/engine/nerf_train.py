@@ -27,6 +27,7 @@ import dataclasses
 import json
 import math
 import os
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,12 +35,12 @@ import numpy as np
 import torch
 
 from course import impl
+from course.data.files import naming, replace_folder, temporary_path, write_atomically
 from course.engine.loop import (
     LoopSettings,
     RunIdentity,
     TrainingLoop,
     preset_decay,
-    save_checkpoint,  # noqa: F401 (the tests import it from here)
 )
 from course.engine.loop import load_checkpoint as _load_checkpoint
 from course.engine.nerf_config import PRESETS, Preset
@@ -370,7 +371,10 @@ def write_orbit(path: Path, views: Views, fields, preset, n_frames=40, downscale
         image = render_image(model_module, *fields, o, d, views.near, views.far, preset)["rgb"]
         full = image.repeat_interleave(downscale, dim=0).repeat_interleave(downscale, dim=1)
         frames.append(_to_uint8(full))
-    iio.imwrite(path, np.stack(frames), duration=80, loop=0)
+    frames = np.stack(frames)
+    write_atomically(
+        path, lambda file: iio.imwrite(file, frames, extension=".gif", duration=80, loop=0)
+    )
     return path.name
 
 
@@ -387,20 +391,29 @@ def write_renders(
     for module in fields:
         if module is not None:
             module.eval()
-    folder = out / "test"
-    folder.mkdir(parents=True, exist_ok=True)
+    # The views are written into a folder of this process beside out/test/, which then
+    # replaces it whole: a run stopped midway leaves the old renders, not half of new ones.
+    folder = temporary_path(out / "test")
+    folder.mkdir(parents=True)
     psnrs, ssims = [], []
-    for k in tqdm(range(views.count), desc="test views", disable=not progress, leave=False):
-        image = render_image(
-            model_module, *fields, views.rays_o[k], views.rays_d[k], views.near, views.far, preset
-        )
-        truth = views.rgb[k].cpu()
-        psnrs.append(image_psnr(image["rgb"], truth))
-        ssims.append(ssim(image["rgb"], truth))
-        depth = depth_image(image["depth"], image["acc"], views.near, views.far)
-        row = np.concatenate([image["rgb"].numpy(), truth.numpy(), depth], axis=1)
-        iio.imwrite(folder / f"{views.names[k]}.png", _to_uint8(row))
-        np.save(folder / f"{views.names[k]}_depth.npy", image["depth"].numpy().astype(np.float32))
+    try:
+        for k in tqdm(range(views.count), desc="test views", disable=not progress, leave=False):
+            o, d = views.rays_o[k], views.rays_d[k]
+            image = render_image(model_module, *fields, o, d, views.near, views.far, preset)
+            truth = views.rgb[k].cpu()
+            psnrs.append(image_psnr(image["rgb"], truth))
+            ssims.append(ssim(image["rgb"], truth))
+            depth = depth_image(image["depth"], image["acc"], views.near, views.far)
+            row = np.concatenate([image["rgb"].numpy(), truth.numpy(), depth], axis=1)
+            png, npy = folder / f"{views.names[k]}.png", folder / f"{views.names[k]}_depth.npy"
+            with naming(png):
+                iio.imwrite(png, _to_uint8(row))
+            with naming(npy):
+                np.save(npy, image["depth"].numpy().astype(np.float32))
+        replace_folder(folder, out / "test")
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
     metrics = {
         "test_psnr": float(np.mean(psnrs)),
         "test_ssim": float(np.mean(ssims)),
@@ -599,5 +612,5 @@ def train(options: TrainOptions) -> dict:
                 progress=options.progress,
             )  # fmt: skip
         )
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_atomically(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics

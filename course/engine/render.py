@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from course.data.files import write_atomically
 from course.engine.loop import TrainingError, trainer_of
 from course.engine.nerf_train import (
     load_checkpoint,
@@ -45,5 +46,5 @@ def render(checkpoint: Path, out: Path, data: Path | None = None, orbit: bool = 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     metrics = write_renders(out, views, coarse, fine, grid, preset, orbit=orbit, progress=progress)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_atomically(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics

@@ -60,6 +60,7 @@ from course import impl
 from course.data.blender import load_blender
 from course.data.correspondences import DEFAULTS as MATCH_DEFAULTS
 from course.data.correspondences import load_or_find
+from course.data.files import write_atomically
 from course.engine.loop import (
     Decay,
     LoopSettings,
@@ -573,7 +574,7 @@ def train(options: SCTrainOptions) -> dict:
         scores = _train_scores(method.model_module, camera, frame, method.fields, method.images,
                                train_data, preset, options)  # fmt: skip
         metrics.update(scores)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_atomically(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics
 
 
@@ -687,9 +688,7 @@ def write_camera_json(
         "ray_offsets": offsets,
         "frames": frames,
     }
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text(json.dumps(data, indent=2) + "\n")
-    temporary.replace(path)
+    write_atomically(path, json.dumps(data, indent=2) + "\n")
 
 
 __all__ = [

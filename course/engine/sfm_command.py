@@ -69,13 +69,13 @@ import numpy as np
 from course import impl
 from course.data.colmap_io import write_colmap_text, write_ply
 from course.data.features import find_images, match_images
+from course.data.files import write_file
 from course.data.nerf_export import write_transforms
 from course.data.sfm_dataset import (
     DatasetFormatError,
     load_sfm_dataset,
     read_image,
     read_image_size,
-    write_file,
 )
 from course.data.sfm_truth import load_sfm_ground_truth
 from course.engine.match_noise import match_noise, thresholds
