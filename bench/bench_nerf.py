@@ -37,9 +37,10 @@ training, so that the occupancy grid has found the empty space) between sampling
 included), volume rendering, the backward pass and the optimizer, as the median over
 ``--steps`` steps of the same code path as ``train_step``.
 
-``--busy`` measures the trainer's steps per second on a machine that is not idle: ``course
-nerf train --preset cpu`` for ``--busy-minutes`` of training, idle and with one busy loop
-per core (``python -c "while True: pass"``), with torch's OpenMP threads waiting passively
+``--busy`` measures the trainer's steps per second on a machine that is not idle: the
+``cpu`` preset of ``course nerf train`` for ``--busy-minutes`` of training (no evaluation),
+idle and with one busy loop per core (``python -c "while True: pass"``), with torch's
+OpenMP threads waiting passively
 (the course's policy, ``course/provided/threads.py``) and with libgomp's default (spin,
 then sleep; torch imported before ``course``), each the median of ``--repeats`` runs in
 fresh processes. Target: busy at least 0.35 times idle (the fair share of 2 cores shared
@@ -229,16 +230,18 @@ def profile(steps: int, warm_up: int = 300) -> None:
 
 
 def _steps_per_second(policy: str, minutes: float, out: Path) -> float:
-    """``course nerf train --preset cpu`` in a new process; its training steps per second."""
-    from data_synthetic import NERF_SCENE_DIR
-
-    arguments = ["nerf", "train", "--data", str(NERF_SCENE_DIR), "--out", str(out), "--preset",
-                 "cpu", "--max-minutes", str(minutes), "--seed", "0", "--solutions"]  # fmt: skip
+    """The ``cpu`` preset's training steps per second, trained in a new process."""
     # libgomp reads its wait policy when torch loads it: torch imported first keeps the default.
     first = "import torch; " if policy == "default" else ""
-    code = f"{first}import sys; from course.cli import main; sys.exit(main({arguments!r}))"
+    code = (
+        f"{first}from course import impl; impl.use_solutions(); "
+        "from course.engine.nerf_train import TrainOptions, train; "
+        "from data_synthetic import NERF_SCENE_DIR; "
+        f"train(TrainOptions(data=NERF_SCENE_DIR, out={str(out)!r}, preset='cpu', "
+        f"max_minutes={minutes}, seed=0, progress=False, evaluate=False, orbit=False))"
+    )
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
-    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, env=env)
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, env=env, cwd=ROOT)
     metrics = json.loads((out / "metrics.json").read_text())
     return metrics["iterations"] / metrics["seconds"]
 
