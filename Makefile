@@ -43,6 +43,7 @@ bench: setup
 	$(BIN)/python bench/bench_fundamental.py
 	$(BIN)/python bench/bench_sfm.py
 	$(BIN)/python bench/bench_ba.py
+	$(BIN)/python bench/bench_grading.py
 
 lint: setup
 	$(BIN)/ruff check .

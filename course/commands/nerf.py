@@ -13,10 +13,8 @@ from pathlib import Path
 
 from course import impl
 from course.commands.checks import image_size_for_ssim, outside_data, writable_folder
-from course.engine.nerf_options import RenderOptions, TrainOptions
+from course.engine.nerf_options import CHECKPOINT, RenderOptions, TrainOptions
 from course.options import Command
-
-CHECKPOINT = "checkpoint.pt"  # course.engine.nerf_train.CHECKPOINT
 
 
 def check_dataset(data: Path, out: Path, downscale: int, splits=("train", "test")) -> dict:

@@ -12,10 +12,9 @@ from pathlib import Path
 
 from course.commands.checks import image_size_for_ssim
 from course.commands.nerf import check_dataset
+from course.engine.nerf_options import CHECKPOINT
 from course.engine.scnerf_options import SCTrainOptions
 from course.options import Command
-
-CHECKPOINT = "checkpoint.pt"  # course.engine.scnerf_train.CHECKPOINT
 
 
 def check_ground_truth(data: Path, found: dict) -> None:

@@ -39,6 +39,7 @@ import torch
 from course import impl
 from course.data.files import temporary_path
 from course.engine.nerf_config import Preset
+from course.engine.nerf_options import CHECKPOINT
 
 GRID_EVERY = 16  # steps between two refreshes of the occupancy grid
 MAX_PROBES = 1 << 16  # cells of the occupancy grid probed per refresh
@@ -264,6 +265,17 @@ class LoopSettings:
     progress: bool = True
     curve_every_s: float = 15.0  # a point of metrics.json's curve every this much training
     checkpoint_every_s: float = 60.0
+
+    @classmethod
+    def of(cls, options, identity: RunIdentity, steps: int, device) -> LoopSettings:
+        """The settings a trainer's options give (``TrainOptions`` and ``SCTrainOptions``
+        share these fields); the checkpoint is ``OUT/checkpoint.pt``."""
+        return cls(
+            identity=identity, steps=steps, max_minutes=options.max_minutes,
+            checkpoint=Path(options.out) / CHECKPOINT, resume=options.resume, device=device,
+            progress=options.progress, curve_every_s=options.curve_every_s,
+            checkpoint_every_s=options.checkpoint_every_s,
+        )  # fmt: skip
 
 
 @dataclass

@@ -14,6 +14,7 @@ from course.engine.nerf_config import PRESETS
 from course.options import at_least, check_options, option, positive
 
 PRESET_CHOICES = tuple(PRESETS)
+CHECKPOINT = "checkpoint.pt"  # what both trainers write in OUT
 
 
 # The options both trainers have (course nerf train, course scnerf train).

@@ -44,11 +44,13 @@ from course.engine.loop import (
 )
 from course.engine.loop import load_checkpoint as _load_checkpoint
 from course.engine.nerf_config import PRESETS, Preset
-from course.engine.nerf_options import TrainOptions  # the options, written once
+from course.engine.nerf_options import (
+    CHECKPOINT,
+    TrainOptions,  # the options, written once
+)
 from course.engine.occupancy import OccupancyGrid, SkipEmpty
 from course.provided.metrics import image_psnr, psnr, ssim
 
-CHECKPOINT = "checkpoint.pt"
 CHECKPOINT_KEYS = ("preset", "coarse", "fine", "optimizer", "grid", "step", "seconds", "curve")
 
 
@@ -549,15 +551,8 @@ def train(options: TrainOptions) -> dict:
     out = Path(options.out)
     device = pick_device(options.device)
     # Made first: it refuses another run's checkpoint before the data is read.
-    loop = TrainingLoop(
-        LoopSettings(
-            identity=RunIdentity("nerf", preset, Path(options.data), options.downscale),
-            steps=preset.iterations, max_minutes=options.max_minutes,
-            checkpoint=out / CHECKPOINT, resume=options.resume, device=device,
-            progress=options.progress, curve_every_s=options.curve_every_s,
-            checkpoint_every_s=options.checkpoint_every_s,
-        )
-    )  # fmt: skip
+    identity = RunIdentity("nerf", preset, Path(options.data), options.downscale)
+    loop = TrainingLoop(LoopSettings.of(options, identity, preset.iterations, device))
     torch.manual_seed(options.seed)
     generator = torch.Generator(device=device).manual_seed(options.seed)
     probe_generator = torch.Generator().manual_seed(options.seed + 1)

@@ -69,6 +69,7 @@ from course.engine.loop import (
     preset_decay,
 )
 from course.engine.nerf_config import PRESETS
+from course.engine.nerf_options import CHECKPOINT
 from course.engine.nerf_train import (
     Views,
     _density_fn,
@@ -94,7 +95,6 @@ from course.evaluation.calibration import (
 )
 from course.provided.metrics import image_psnr, psnr, ssim
 
-CHECKPOINT = "checkpoint.pt"
 # Adam's step sizes per camera group at the start (decayed tenfold by the end). Adam moves
 # each parameter by about its learning rate per step, so these are in the parameters'
 # units: intrinsics in units of the focal length (scaled by it below), the 6D rotation in
@@ -474,15 +474,8 @@ def train(options: SCTrainOptions) -> dict:
     data_dir, out = Path(options.data), Path(options.out)
     device = pick_device(options.device)
     # Made first: it refuses another run's checkpoint before SIFT runs or anything is written.
-    loop = TrainingLoop(
-        LoopSettings(
-            identity=RunIdentity("scnerf", preset, data_dir, same={"init": options.init}),
-            steps=preset.iterations, max_minutes=options.max_minutes,
-            checkpoint=out / CHECKPOINT, resume=options.resume, device=device,
-            progress=options.progress, curve_every_s=options.curve_every_s,
-            checkpoint_every_s=options.checkpoint_every_s,
-        )
-    )  # fmt: skip
+    identity = RunIdentity("scnerf", preset, data_dir, same={"init": options.init})
+    loop = TrainingLoop(LoopSettings.of(options, identity, preset.iterations, device))
     torch.manual_seed(options.seed)
     generator = torch.Generator(device=device).manual_seed(options.seed)
     camera_module = impl.load("scnerf.camera")

@@ -40,6 +40,7 @@ from pathlib import Path
 from data_synthetic import SCNERF_FORWARD_DIR
 
 from .. import impl
+from .nerf_model import TRAINER_MODULES as NERF_TRAINER_MODULES
 from .nerf_model import (
     _hash_files,
     _trainers_note,
@@ -82,16 +83,10 @@ OUTPUTS = ("checkpoint.pt", "checkpoint.pt.tmp", "metrics.json", "camera.json",
 TRAINER_MODULES = (
     "course.engine.scnerf_train",
     "course.engine.scnerf_options",
-    "course.engine.nerf_train",
-    "course.engine.nerf_options",
-    "course.engine.nerf_config",
-    "course.engine.occupancy",
-    "course.engine.loop",
-    "course.data.blender",
+    *NERF_TRAINER_MODULES,  # the NeRF trainer's, whose loop and networks it runs
     "course.data.correspondences",
     "course.evaluation.calibration",
     "course.evaluation.alignment",
-    "course.provided.metrics",
 )
 
 
