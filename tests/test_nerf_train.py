@@ -28,8 +28,8 @@ from course.cli import main
 from course.data.blender import load_blender
 from course.engine.loop import TrainingError, save_checkpoint
 from course.engine.nerf_config import PRESETS
+from course.engine.nerf_options import CHECKPOINT
 from course.engine.nerf_train import (
-    CHECKPOINT,
     CHECKPOINT_KEYS,
     TrainOptions,
     load_checkpoint,

@@ -40,6 +40,7 @@ from course import impl
 from course.data.files import temporary_path
 from course.engine.nerf_config import Preset
 from course.engine.nerf_options import CHECKPOINT
+from course.provided.metrics import psnr
 
 GRID_EVERY = 16  # steps between two refreshes of the occupancy grid
 MAX_PROBES = 1 << 16  # cells of the occupancy grid probed per refresh
@@ -285,6 +286,25 @@ class LoopResult:
     curve: list[dict]
     timers: dict  # this run's seconds in steps, curve points and checkpoints
     note: str | None = None  # one line when the run ended far below what was expected
+
+    def metrics(self) -> dict:
+        """What every trainer's ``metrics.json`` says of the run itself."""
+        metrics = {
+            "iterations": self.step,
+            "seconds": self.seconds,
+            "iterations_per_second": self.step / max(self.seconds, 1e-9),
+            "curve": self.curve,
+            "checkpoint": CHECKPOINT,
+            "timers": self.timers,
+        }
+        if self.note:
+            metrics["note"] = self.note
+        return metrics
+
+
+def constant_colour_psnr(colours: torch.Tensor) -> float:
+    """The training PSNR of the best constant colour for ``colours`` (N, 3): collapse's mark."""
+    return psnr(torch.mean((colours - colours.mean(0)) ** 2))
 
 
 class TrainingLoop:

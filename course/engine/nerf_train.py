@@ -40,12 +40,12 @@ from course.engine.loop import (
     LoopSettings,
     RunIdentity,
     TrainingLoop,
+    constant_colour_psnr,
     preset_decay,
 )
 from course.engine.loop import load_checkpoint as _load_checkpoint
 from course.engine.nerf_config import PRESETS, Preset
 from course.engine.nerf_options import (
-    CHECKPOINT,
     TrainOptions,  # the options, written once
 )
 from course.engine.occupancy import OccupancyGrid, SkipEmpty
@@ -569,9 +569,7 @@ def train(options: TrainOptions) -> dict:
     method = NeRFMethod(preset, coarse, fine, grid, train_views, test_views, generator,
                         probe_generator)  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
-    target = method.target
-    constant = psnr(torch.mean((target - target.mean(0)) ** 2))  # a constant colour's PSNR
-    result = loop.run(method, generator, constant)
+    result = loop.run(method, generator, constant_colour_psnr(method.target))
 
     metrics = {
         "preset": preset.name,
@@ -579,15 +577,8 @@ def train(options: TrainOptions) -> dict:
         "implementation": impl.implementation(),
         "data": str(options.data),
         "device": str(device),
-        "iterations": result.step,
-        "seconds": result.seconds,
-        "iterations_per_second": result.step / max(result.seconds, 1e-9),
-        "curve": result.curve,
-        "checkpoint": CHECKPOINT,
-        "timers": result.timers,
+        **result.metrics(),
     }
-    if result.note:
-        metrics["note"] = result.note
     grid, fields = method.grid, method.fields  # a resumed run has the checkpoint's grid
     if grid is not None:
         metrics["occupancy"] = {

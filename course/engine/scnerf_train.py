@@ -66,10 +66,10 @@ from course.engine.loop import (
     LoopSettings,
     RunIdentity,
     TrainingLoop,
+    constant_colour_psnr,
     preset_decay,
 )
 from course.engine.nerf_config import PRESETS
-from course.engine.nerf_options import CHECKPOINT
 from course.engine.nerf_train import (
     Views,
     _density_fn,
@@ -517,9 +517,7 @@ def train(options: SCTrainOptions) -> dict:
     method = SCNeRFMethod(options, preset, curriculum, camera, coarse, fine, grid, frame,
                           train_data, float(K0[0, 0]), matches, threshold, generator,
                           truth)  # fmt: skip
-    colours = method.images.reshape(-1, 3)
-    constant = psnr(torch.mean((colours - colours.mean(0)) ** 2))  # a constant colour's PSNR
-    result = loop.run(method, generator, constant)
+    result = loop.run(method, generator, constant_colour_psnr(method.images.reshape(-1, 3)))
     _set_trainable(camera, frozenset())
     curve = result.curve
 
@@ -534,16 +532,9 @@ def train(options: SCTrainOptions) -> dict:
         "implementation": impl.implementation(),
         "data": str(options.data),
         "device": str(device),
-        "iterations": result.step,
-        "seconds": result.seconds,
-        "iterations_per_second": result.step / max(result.seconds, 1e-9),
+        **result.metrics(),
         "correspondences": {**matches.summary(), "threshold_px": threshold},
-        "curve": curve,
-        "checkpoint": CHECKPOINT,
-        "timers": result.timers,
     }
-    if result.note:
-        metrics["note"] = result.note
     if len(matches):
         with torch.no_grad():
             d = _prd_values(method.prd_module, camera, matches)
